@@ -24,16 +24,19 @@ from coorgrasp_rt.controller import GraspSequence, StepResult
 from coorgrasp_rt.guiding import GuidingPath
 from coorgrasp_rt.kinematics import RobotKinematics, pose_error
 from coorgrasp_rt.mpc import (
+    BACKENDS,
+    DEFAULT_BACKEND,
     ApproachInputs,
     GraspInputs,
-    OsqpSolver,
     SolverFailure,
     approach_force_limit,
     balance_test,
     build_approach_qp,
     build_grasp_qp,
+    default_facets,
     desired_force,
     grasp_joint_weights,
+    make_solver,
 )
 from coorgrasp_rt.types import FloatArray, JointLimits, Observation, Phase
 
@@ -58,13 +61,16 @@ class MpcConfig:
     independent_forces: bool = False  # True: the "independent forces" ablation
     grasp_timeout: float = 3.0  # [s] in the grasping phase before lifting regardless
     max_consecutive_failures: int = 5
-    solve_budget: float = 0.02  # [s] OSQP time limit per solve (at most 40 % of the control period)
-    facets: int | None = None  # polyhedral cone facets (None: the MPC default)
+    solve_budget: float = 0.02  # [s] time limit per solve (at most 40 % of the control period)
+    facets: int | None = None  # polyhedral cone facets (None: the backend's default, DAQP 96, OSQP 32)
+    solver: str = DEFAULT_BACKEND  # QP backend: "daqp" (dense active set) or "osqp" (ADMM)
 
     def __post_init__(self) -> None:
         for name in ("final_force", "mu", "balance_threshold", "object_stiffness", "approach_force"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"MpcConfig.{name} must be positive")
+        if self.solver not in BACKENDS:
+            raise ValueError(f"MpcConfig.solver must be one of {', '.join(BACKENDS)}, got {self.solver!r}")
 
 
 def finger_masks(limits: JointLimits, fingers: dict[str, tuple[str, ...]]) -> dict[str, np.ndarray]:
@@ -116,11 +122,12 @@ class CoorGraspController:
         )
         self.delta_force = self.config.final_force / max(1, path.grasp_segment_length)
         # Each solve gets a deadline (a share of the control period): an iterate that is feasible
-        # by then is used (see OsqpSolver.accept_unconverged), otherwise the step falls back to
+        # by then is used (OSQP: see OsqpSolver.accept_unconverged), otherwise the step falls back to
         # holding the command — so one slow cold start cannot make the loop miss its period.
         budget = min(self.config.solve_budget, 0.4 * dt)
-        self.approach_solver = OsqpSolver(accept_inaccurate=True, time_limit=budget)
-        self.grasp_solver = OsqpSolver(accept_inaccurate=True, time_limit=budget)
+        self.approach_solver = make_solver(self.config.solver, time_limit=budget)
+        self.grasp_solver = make_solver(self.config.solver, time_limit=budget)
+        self.facets = self.config.facets if self.config.facets is not None else default_facets(self.config.solver)
         # Optional hook that sees every QP before it is solved (benchmarks record closed-loop instances).
         self.qp_observer: Callable[[Any], None] | None = None
         self.reset_state(path.start)
@@ -209,9 +216,7 @@ class CoorGraspController:
         J_q = self._contact_jacobians(contacts, q_meas) * hand_only
         K_s = motion_contact_stiffness(J_d, J_q, self.kp, self.config.object_stiffness)
         w_guide, w_vel = grasp_joint_weights(self.arm_mask, self._fingers_in_contact(contacts))
-        extra = {}
-        if self.config.facets is not None:
-            extra["facets"] = self.config.facets
+        extra: dict[str, Any] = {"facets": self.facets}
         if self.config.independent_forces:
             # Equal desired normal force per contact replaces the wrench-balancing allocation.
             extra["normal_force_targets"] = np.full(contacts.m, self.f_des / contacts.m)

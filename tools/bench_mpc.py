@@ -1,20 +1,25 @@
-"""Benchmark of the MPC backends: OSQP (polyhedral cone, warm-started) against SLSQP (true cone).
+"""Benchmark of the MPC backends: DAQP and OSQP (polyhedral cone, warm-started) against SLSQP (true cone).
 
 What: on the UR5e + LEAP hand (22 joints) it generates deterministic episodes of both phases — each
-a short closed-loop run of consecutive MPC steps (q_d advanced by the OSQP increments, forces by the
-motion-contact prediction plus noise) with 1–8 contacts on random hand links — solves every step's
-QPs with both backends side by side, and reports per backend the median / p99 time per MPC step
-(approach step = approach QP + balance test, which runs every approach step; grasp step = grasp QP),
-the speedup, the largest relative objective gap (both solutions evaluated on the same true cost),
-and the largest violation of the TRUE constraints (true cone, bounds, equalities) by the OSQP answer.
+a short closed-loop run of consecutive MPC steps (q_d advanced by the controller backend's (DAQP's)
+increments, forces by the motion-contact prediction plus noise) with 1–8 contacts on random hand
+links — solves every step's QPs with every backend side by side (DAQP at `--facets`, the controller's
+default 96; OSQP at `--osqp-facets`, its default 32; SLSQP on the true cone), and reports per backend
+the median / p99 time per MPC step (approach step = approach QP + balance test, which runs every
+approach step; grasp step = grasp QP), the speedup over SLSQP, the largest relative objective gap
+(all solutions evaluated on the same true cost) and the largest violation of the TRUE constraints
+(true cone, bounds, equalities).
 
 Why: the paper's SLSQP solve took ≈ 30 ms; the real-time loop needs well under a millisecond, and
 the polyhedral inner cone must not cost more than ~1 % of the objective.
 
-`run(json_output=False, dump_dir=None, instances=20, ...) -> dict` (≈ 25 s on 2 cores); the CLI wires
+`run(json_output=False, dump_dir=None, instances=20, ...) -> dict` (≈ 30 s on 2 cores); the CLI wires
 it as `coorgrasp bench mpc`; `python -m tools.bench_mpc [--json] [--dump DIR] [--instances N]
-[--facets K] [--hard-force-sum]` also works. JSON keys: osqp/slsqp {median_ms, p99_ms}, speedup,
-max_rel_objective_gap, max_violation, instances (MPC steps), details.
+[--facets K] [--osqp-facets K] [--hard-force-sum]` also works. JSON keys (the issue's): osqp/slsqp
+{median_ms, p99_ms}, speedup, max_rel_objective_gap, max_violation (OSQP's), instances (MPC steps);
+and daqp {median_ms, p99_ms}, controller_backend, backends {name: {median_ms, p99_ms, speedup,
+max_rel_objective_gap, max_violation, …}}, details. `--dump DIR` writes one .npz per QP (the DAQP
+instance: P, q, A, l, u, x_reference, x_daqp, and x_osqp: OSQP's answer at its own facet count).
 """
 
 from __future__ import annotations
@@ -36,9 +41,12 @@ from coorgrasp_rt.contact import contact_frame, grasp_matrix_ncm, motion_contact
 from coorgrasp_rt.kinematics import RobotKinematics, pose_error
 from coorgrasp_rt.mpc import (
     BALANCE_FACETS,
+    DEFAULT_BACKEND,
     DEFAULT_FACETS,
     FORCE_SUM_WEIGHT,
+    OSQP_DEFAULT_FACETS,
     ApproachInputs,
+    DaqpSolver,
     GraspInputs,
     OsqpSolver,
     SlsqpReference,
@@ -64,6 +72,8 @@ FINAL_FORCE = 8.0  # N, LEAP (reference)
 FORCE_STEP = FINAL_FORCE / 20  # δF = F_ub / L_g with a 2 s path at 10 Hz
 STEPS_PER_EPISODE = 8
 REL_GAP_FLOOR = 1e-6
+BENCH_BACKENDS = ("daqp", "osqp")
+"""The backends timed side by side (the controller's default, DAQP, first)."""
 GRASP_LINKS = ("if_ds", "mf_ds", "rf_ds", "th_ds", "if_md", "mf_md", "rf_md", "th_px")
 
 
@@ -275,7 +285,8 @@ def _percentile_ms(samples: list[float], pct: float) -> float:
     return float(np.percentile(np.array(samples) * 1e3, pct)) if samples else math.nan
 
 
-def _dump(dump_dir: Path, tag: str, qp: QP, x_ref: np.ndarray | None, x_osqp: np.ndarray) -> None:
+def _dump(dump_dir: Path, tag: str, qp: QP, x_ref: np.ndarray | None, answers: dict[str, np.ndarray]) -> None:
+    """One instance as .npz: P, q, A, l, u (CSC parts), sizes, the reference's x and each backend's x_<name>."""
     np.savez(
         dump_dir / f"{tag}.npz",
         kind=qp.kind,
@@ -286,7 +297,7 @@ def _dump(dump_dir: Path, tag: str, qp: QP, x_ref: np.ndarray | None, x_osqp: np
         n_joints=qp.layout.n_joints, n_contacts=qp.layout.n_contacts,
         mu=qp.friction.mu if qp.friction else np.nan, facets=qp.friction.facets if qp.friction else 0,
         x_reference=x_ref if x_ref is not None else np.full(qp.layout.size, np.nan),
-        x_osqp=x_osqp,
+        **{f"x_{name}": x for name, x in answers.items()},
     )  # fmt: skip
 
 
@@ -297,10 +308,11 @@ def run(
     facets: int = DEFAULT_FACETS,
     seed: int = 7,
     steps_per_instance: int = STEPS_PER_EPISODE,
-    sweep_facets: tuple[int, ...] = (16, 64),
+    sweep_facets: tuple[int, ...] = (32, 128),
     out: Any = None,
     force_sum_weight: float | None = FORCE_SUM_WEIGHT,
     osqp_settings: dict[str, Any] | None = None,
+    osqp_facets: int = OSQP_DEFAULT_FACETS,
 ) -> dict[str, Any]:
     """Run the benchmark; print a report (or JSON) to `out` (stdout) and return the result dict.
 
@@ -322,75 +334,93 @@ def run(
     timed_ref = SlsqpReference(ftol=1e-6, maxiter=200, raise_on_failure=False)
     tight_ref = SlsqpReference(ftol=1e-10, maxiter=500, raise_on_failure=False)
     phases = ("approach", "grasp")
-    times: dict[str, dict[str, list[float]]] = {b: {p: [] for p in phases} for b in ("osqp", "slsqp", "osqp_build")}
+    timed = (*BENCH_BACKENDS, "slsqp")
+    times: dict[str, dict[str, list[float]]] = {
+        b: {p: [] for p in phases} for b in (*timed, *(f"{name}_build" for name in BENCH_BACKENDS))
+    }
     build_times: list[float] = []
     balance_times: dict[str, list[float]] = {"nnls": [], "osqp": []}
-    gaps: dict[str, list[float]] = {p: [] for p in phases}
+    gaps: dict[str, dict[str, list[float]]] = {b: {p: [] for p in phases} for b in BENCH_BACKENDS}
     slsqp_loose_gaps: list[float] = []
     balance_norm_diff: list[float] = []
     balance_decision_mismatch = 0
-    violations: list[float] = []
+    violations: dict[str, list[float]] = {b: [] for b in BENCH_BACKENDS}
+    balance_violations: list[float] = []
     sum_errors: list[float] = []
-    failures = {"osqp": 0, "osqp_balance": 0, "slsqp_timed_unsolved": 0, "slsqp_tight_unsolved": 0}
+    failures = {"osqp": 0, "daqp": 0, "osqp_balance": 0, "slsqp_timed_unsolved": 0, "slsqp_tight_unsolved": 0}
     cone_active = 0
     grasp_steps = 0
     sweep: dict[int, list[float]] = {k: [] for k in sweep_facets}
 
     count = 0
     for phase in phases:
-        osqp_main, osqp_balance = OsqpSolver(**settings), OsqpSolver(**settings)
-        sweep_solvers = {k: OsqpSolver(**settings) for k in sweep_facets}
+        solvers: dict[str, Any] = {"daqp": DaqpSolver(), "osqp": OsqpSolver(**settings)}
+        osqp_balance = OsqpSolver(**settings)
+        sweep_solvers = {k: DaqpSolver() for k in sweep_facets}
         for episode_index in range(instances):
             ep = _new_episode(world, rng, phase)
             for step in range(steps_per_instance):
                 qp, balance_qp, extra = _step_qps(world, ep, facets, force_sum_weight)
                 build_times.append(extra["build_time"])
-                t0 = time.perf_counter()
-                try:
-                    sol: Any = osqp_main.solve(qp)
-                except SolverFailure:
-                    sol = None
-                osqp_time = time.perf_counter() - t0  # failures cost time too
+                sols: dict[str, Any] = {}
+                step_time: dict[str, float] = {}
+                # the same step, one backend after the other, each at its own facet count
+                qps = {"daqp": qp, "osqp": qp if osqp_facets == facets else _step_qps(world, ep, osqp_facets)[0]}
+                for name in BENCH_BACKENDS:
+                    t0 = time.perf_counter()
+                    try:
+                        sols[name] = solvers[name].solve(qps[name])
+                    except SolverFailure:
+                        sols[name] = None
+                        failures[name] += 1
+                    step_time[name] = time.perf_counter() - t0  # failures cost time too
                 fast = timed_ref.solve(qp)
                 failures["slsqp_timed_unsolved"] += int(fast.status != "solved")
-                slsqp_time = fast.solve_time
+                step_time["slsqp"] = fast.solve_time
                 if balance_qp is not None and qp.layout.n_contacts >= 2:
                     t0 = time.perf_counter()
                     bal = balance_test(extra["points"], extra["frames"], None, 0.3, BALANCE_FACETS)
                     balance_wall = time.perf_counter() - t0  # G, NNLS and ‖w̄‖: all of it
-                    osqp_time += balance_wall
+                    for name in BENCH_BACKENDS:  # both controllers run the same exact balance test
+                        step_time[name] += balance_wall
                     balance_times["nnls"].append(balance_wall)
                     try:
                         balance_times["osqp"].append(osqp_balance.solve(balance_qp).solve_time)
                     except SolverFailure:
                         failures["osqp_balance"] += 1
-                    slsqp_time += timed_ref.solve(balance_qp).solve_time
+                    step_time["slsqp"] += timed_ref.solve(balance_qp).solve_time
                     ref_bal = tight_ref.solve(balance_qp)
-                    violations.append(true_cone_violation(balance_qp, bal.forces))
+                    balance_violations.append(true_cone_violation(balance_qp, bal.forces))
                     G = grasp_matrix_ncm(extra["points"], extra["frames"])
                     w_s = float(np.linalg.norm(normalized_wrench(G, ref_bal.forces)))
                     balance_norm_diff.append(abs(bal.wrench_norm - w_s))
                     balance_decision_mismatch += int((bal.wrench_norm < 0.2) != (w_s < 0.2))
                     if dump_path is not None:
-                        _dump(dump_path, f"balance_{episode_index:03d}_{step:02d}", balance_qp, ref_bal.x, bal.forces)
-                times["osqp"][phase].append(osqp_time)
-                times["osqp_build"][phase].append(osqp_time + extra["build_time"])
-                times["slsqp"][phase].append(slsqp_time)
+                        tag = f"balance_{episode_index:03d}_{step:02d}"
+                        _dump(dump_path, tag, balance_qp, ref_bal.x, {"nnls": bal.forces})
+                for name in timed:
+                    times[name][phase].append(step_time[name])
+                for name in BENCH_BACKENDS:
+                    times[f"{name}_build"][phase].append(step_time[name] + extra["build_time"])
                 count += 1
-                if sol is None:
-                    failures["osqp"] += 1
+                lead = sols["daqp"] if sols["daqp"] is not None else sols["osqp"]
+                if lead is None:
                     _advance(ep, np.zeros(world.n), extra, rng, world)  # what a controller's fallback does
                     continue
                 ref = tight_ref.solve(qp)
                 ref_ok = ref.status == "solved" and true_cone_violation(qp, ref.x) < 1e-5
-                violations.append(true_cone_violation(qp, sol.x))
+                for name, sol in sols.items():
+                    if sol is None:
+                        continue
+                    violations[name].append(true_cone_violation(qps[name], sol.x))
+                    if ref_ok:
+                        gaps[name][phase].append(_rel_gap(sol.objective, ref.objective))
                 if ref_ok:
-                    gaps[phase].append(_rel_gap(sol.objective, ref.objective))
                     slsqp_loose_gaps.append(_rel_gap(fast.objective, ref.objective))
                 else:
                     failures["slsqp_tight_unsolved"] += 1
                 if phase == "grasp":
-                    sum_errors.append(abs(float(sol.forces[0::3].sum()) - float(extra["f_des"])))
+                    sum_errors.append(abs(float(lead.forces[0::3].sum()) - float(extra["f_des"])))
                 if phase == "grasp" and ref_ok:
                     grasp_steps += 1
                     f = ref.forces.reshape(-1, 3)
@@ -401,32 +431,54 @@ def run(
                         with contextlib.suppress(SolverFailure):
                             sweep[k].append(_rel_gap(sweep_solvers[k].solve(qp_k).objective, ref.objective))
                 if dump_path is not None:
-                    _dump(dump_path, f"{phase}_{episode_index:03d}_{step:02d}", qp, ref.x, sol.x)
-                _advance(ep, sol.increments, extra, rng, world)
+                    answers = {name: sol.x for name, sol in sols.items() if sol is not None}
+                    _dump(dump_path, f"{phase}_{episode_index:03d}_{step:02d}", qp, ref.x, answers)
+                _advance(ep, lead.increments, extra, rng, world)
 
     def stats(samples: list[float]) -> dict[str, float]:
         return {"median": _percentile_ms(samples, 50), "p99": _percentile_ms(samples, 99)}
 
     all_t = {b: times[b]["approach"] + times[b]["grasp"] for b in times}
-    all_gaps = gaps["approach"] + gaps["grasp"]
+
+    def timing(name: str) -> dict[str, float]:
+        return {"median_ms": _percentile_ms(all_t[name], 50), "p99_ms": _percentile_ms(all_t[name], 99)}
+
+    slsqp_median = _percentile_ms(all_t["slsqp"], 50)
+    by_backend: dict[str, dict[str, Any]] = {}
+    for name in BENCH_BACKENDS:
+        backend_gaps = gaps[name]["approach"] + gaps[name]["grasp"]
+        by_backend[name] = {
+            **timing(name),
+            "speedup": slsqp_median / _percentile_ms(all_t[name], 50),
+            "max_rel_objective_gap": float(max(backend_gaps, default=math.nan)),
+            "max_violation": float(max(violations[name] + balance_violations, default=math.nan)),
+            "build_solve_ms": stats(all_t[f"{name}_build"]),
+            "rel_objective_gap": {
+                p: {"max": float(max(v, default=math.nan)), "min": float(min(v, default=math.nan))}
+                for p, v in gaps[name].items()
+            },
+            "failures": failures[name],
+        }
+    osqp = by_backend["osqp"]
     result: dict[str, Any] = {
-        "osqp": {"median_ms": _percentile_ms(all_t["osqp"], 50), "p99_ms": _percentile_ms(all_t["osqp"], 99)},
-        "slsqp": {"median_ms": _percentile_ms(all_t["slsqp"], 50), "p99_ms": _percentile_ms(all_t["slsqp"], 99)},
-        "speedup": _percentile_ms(all_t["slsqp"], 50) / _percentile_ms(all_t["osqp"], 50),
-        "max_rel_objective_gap": float(max(all_gaps, default=math.nan)),
-        "max_violation": float(max(violations, default=math.nan)),
+        # the issue's keys: OSQP against the SLSQP reference …
+        "osqp": timing("osqp"),
+        "slsqp": timing("slsqp"),
+        "speedup": osqp["speedup"],
+        "max_rel_objective_gap": osqp["max_rel_objective_gap"],
+        "max_violation": osqp["max_violation"],
         "instances": count,
+        # … and the controller's default backend, measured in the same run on the same QPs
+        "daqp": timing("daqp"),
+        "controller_backend": DEFAULT_BACKEND,
+        "backends": by_backend,
         "details": {
             "facets": facets,
+            "osqp_facets": osqp_facets,
             "force_sum_weight": force_sum_weight,
-            "osqp_build_solve_ms": stats(all_t["osqp_build"]),
             "per_phase_ms": {b: {p: stats(v) for p, v in times[b].items()} for b in times},
             "build_ms": stats(build_times),
             "balance_ms": {k: stats(v) for k, v in balance_times.items()},
-            "rel_objective_gap": {
-                p: {"max": float(max(v, default=math.nan)), "min": float(min(v, default=math.nan))}
-                for p, v in gaps.items()
-            },
             "slsqp_ftol_1e-6_rel_gap_max": float(max(slsqp_loose_gaps, default=math.nan)),
             "grasp_max_force_sum_error_n": float(max(sum_errors, default=math.nan)),
             "grasp_steps_with_active_true_cone": cone_active,
@@ -454,32 +506,44 @@ def _print_report(r: dict[str, Any], out: Any) -> None:
         return ", ".join(f"{p} {v['median']:.3f}/{v['p99']:.3f}" for p, v in pp[b].items())
 
     lines = [
-        f"MPC benchmark: UR5e + LEAP (22 joints), {r['instances']} MPC steps, {d['facets']}-facet cone, "
+        f"MPC benchmark: UR5e + LEAP (22 joints), {r['instances']} MPC steps, {d['facets']}-facet cone"
+        f" (OSQP: {d['osqp_facets']}), "
         + (f"soft force sum (w = {soft:g})" if soft is not None else "hard force sum (Eq. 15)"),
         "  time per MPC step, ms (approach step = approach QP + balance test; failed solves included):",
-        f"    osqp         : median {r['osqp']['median_ms']:.3f}   p99 {r['osqp']['p99_ms']:.3f}"
-        f"   ({phase_text('osqp')})",
-        f"    osqp + build : median {d['osqp_build_solve_ms']['median']:.3f}"
-        f"   p99 {d['osqp_build_solve_ms']['p99']:.3f}"
-        f"   ({phase_text('osqp_build')})",
-        f"    slsqp        : median {r['slsqp']['median_ms']:.3f}   p99 {r['slsqp']['p99_ms']:.3f}"
+    ]
+    for name, b in r["backends"].items():
+        tag = " (controller default)" if name == r["controller_backend"] else ""
+        lines += [
+            f"    {name:<13}: median {b['median_ms']:.3f}   p99 {b['p99_ms']:.3f}   ({phase_text(name)}){tag}",
+            f"    {name + ' + build':<13}: median {b['build_solve_ms']['median']:.3f}"
+            f"   p99 {b['build_solve_ms']['p99']:.3f}   ({phase_text(name + '_build')})",
+        ]
+    lines += [
+        f"    {'slsqp':<13}: median {r['slsqp']['median_ms']:.3f}   p99 {r['slsqp']['p99_ms']:.3f}"
         f"   ({phase_text('slsqp')})  [SLSQP ftol 1e-6, true cone]",
-        f"    speedup (median, solve only): {r['speedup']:.1f}x",
+        "    speedup over SLSQP (median, solve only): "
+        + ", ".join(f"{name} {b['speedup']:.1f}x" for name, b in r["backends"].items()),
         f"    QP build alone (builders, no kinematics): median {d['build_ms']['median']:.3f}"
         f" p99 {d['build_ms']['p99']:.3f};  balance test (NNLS, all of it) median"
         f" {d['balance_ms']['nnls']['median']:.3f} p99 {d['balance_ms']['nnls']['p99']:.3f}"
         f" (OSQP on it: {d['balance_ms']['osqp']['median']:.3f}/{d['balance_ms']['osqp']['p99']:.3f}, not used)",
-        "  max relative objective gap (OSQP − SLSQP_tight)/|SLSQP_tight| on the true cost:"
-        f" {r['max_rel_objective_gap']:+.2e}"
-        "  ("
-        + ", ".join(f"{p} {g['min']:+.1e}…{g['max']:+.1e}" for p, g in d["rel_objective_gap"].items())
-        + f"; SLSQP at ftol 1e-6 is itself up to {d['slsqp_ftol_1e-6_rel_gap_max']:+.1e} off)",
-        "    facet sweep, grasp max gap: "
+        "  max relative objective gap (backend − SLSQP_tight)/|SLSQP_tight| on the true cost:",
+    ]
+    for name, b in r["backends"].items():
+        lines.append(
+            f"    {name:<5}: {b['max_rel_objective_gap']:+.2e}  ("
+            + ", ".join(f"{p} {g['min']:+.1e}…{g['max']:+.1e}" for p, g in b["rel_objective_gap"].items())
+            + ")"
+        )
+    lines += [
+        f"    (SLSQP at ftol 1e-6 is itself up to {d['slsqp_ftol_1e-6_rel_gap_max']:+.1e} off)",
+        "    facet sweep (DAQP), grasp max gap: "
         + ", ".join(f"K={k}: {v:+.2e}" for k, v in d["facet_sweep_max_rel_gap"].items())
         + f";  true cone active at the optimum in {d['grasp_steps_with_active_true_cone']}/{d['grasp_steps']}"
         " grasp steps",
         f"    grasp |Σ f_n − F_des| max {d['grasp_max_force_sum_error_n']:.2e} N",
-        f"  max violation of the TRUE cone/bounds/equalities by OSQP: {r['max_violation']:.2e}",
+        "  max violation of the TRUE cone/bounds/equalities: "
+        + ", ".join(f"{name} {b['max_violation']:.2e}" for name, b in r["backends"].items()),
         f"  balance test: max |‖w̄‖_nnls − ‖w̄‖_slsqp| {d['balance_max_wrench_norm_diff']:.2e},"
         f" ε_b decisions differing {d['balance_decision_mismatches']}/{d['balance_tests']}",
         f"  failures: {d['failures']}",
@@ -492,7 +556,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--dump", default=None, help="directory for one .npz per QP")
     parser.add_argument("--instances", type=int, default=20)
-    parser.add_argument("--facets", type=int, default=DEFAULT_FACETS)
+    parser.add_argument("--facets", type=int, default=DEFAULT_FACETS, help="cone facets for DAQP (and SLSQP's gap)")
+    parser.add_argument("--osqp-facets", type=int, default=OSQP_DEFAULT_FACETS, help="cone facets for OSQP")
     parser.add_argument("--hard-force-sum", action="store_true", help="the paper's Σ f_n = F_des (Eq. 15)")
     args = parser.parse_args(argv)
     run(
@@ -500,6 +565,7 @@ def main(argv: list[str] | None = None) -> int:
         dump_dir=args.dump,
         instances=args.instances,
         facets=args.facets,
+        osqp_facets=args.osqp_facets,
         force_sum_weight=None if args.hard_force_sum else FORCE_SUM_WEIGHT,
     )
     return 0

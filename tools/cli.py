@@ -83,6 +83,7 @@ def cmd_dryrun(args: argparse.Namespace) -> int:
         tactile_noise=args.tactile_noise,
         video=args.video,
         arm=args.arm,
+        solver=args.solver,
     )
     try:
         result = run_dryrun(cfg)
@@ -304,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     dry.add_argument("--seed", type=int, default=0, help="seed of the run's random streams (sensor noise, faults)")
     dry.add_argument("--log", type=Path, default=None, help="MCAP log path (default: runs/dryrun-METHOD-TIME.mcap)")
     dry.add_argument("--rate", type=float, default=10.0, help="control (MPC) rate [Hz] (default: %(default)s)")
+    dry.add_argument(
+        "--solver", default="daqp", choices=("daqp", "osqp"), help="the MPC's QP backend (default: %(default)s)"
+    )
     dry.add_argument("--lift-height", type=float, default=0.10, help="lift height [m] (default: %(default)s)")
     dry.add_argument(
         "--tactile",

@@ -16,9 +16,11 @@ from typing import Any
 import numpy as np
 
 from coorgrasp_rt.controller import GraspSequence, SequenceConfig
+from coorgrasp_rt.coorgrasp import MpcConfig
 from coorgrasp_rt.guiding import GuidingPath
 from coorgrasp_rt.kinematics import RobotKinematics
 from coorgrasp_rt.loop import ControlLoop, LoopConfig, contact_message
+from coorgrasp_rt.mpc import DEFAULT_BACKEND
 from coorgrasp_rt.types import GraspPlan, JointLimits, PlanError, parse_object
 from sim_backends.devices import LockstepClock, SimArm, SimGroundTruthTactile, SimHand
 from sim_backends.models import FLOATING_MAX_VELOCITY, HANDS, hand_joint_names, robot_model
@@ -60,6 +62,7 @@ class DryRunConfig:
     video: Path | None = None
     arm: str | None = None  # "ur5e" or "floating" (the reference's 6-DoF base); None: the plan's
     log_mode: str = "mcap"  # "memory": keep the streams in memory only (batch evaluation; no file)
+    solver: str = DEFAULT_BACKEND  # the MPC's QP backend: "daqp" or "osqp"
 
 
 def joint_limits(world: SimWorld) -> JointLimits:
@@ -142,12 +145,17 @@ def make_controller(
     kinematics: RobotKinematics,
     limits: JointLimits,
     world: SimWorld,
+    solver: str = DEFAULT_BACKEND,
 ) -> Any:
     """The controller for `method` with the simulated hand's true joint stiffness (paper Appendix I.A)."""
     try:
+        mpc = MpcConfig(final_force=world.hand.final_force, solver=solver)
+    except ValueError as exc:
+        raise InputError(f"--solver {solver!r}: {exc}") from exc
+    try:
         velocities = FLOATING_MAX_VELOCITY if world.arm == "floating" else None
         return build_controller(
-            method, path, sequence, kinematics, limits, world.hand, world.kp, arm_max_velocities=velocities
+            method, path, sequence, kinematics, limits, world.hand, world.kp, mpc=mpc, arm_max_velocities=velocities
         )
     except ValueError as exc:
         raise InputError(f"--method {method!r}: {exc}") from exc
@@ -261,7 +269,7 @@ def run_dryrun(cfg: DryRunConfig) -> dict[str, Any]:
         sequence = GraspSequence(
             kinematics, limits, 1.0 / cfg.control_rate_hz, SequenceConfig(lift_height=cfg.lift_height)
         )
-        controller = make_controller(cfg.method, path, sequence, kinematics, limits, world)
+        controller = make_controller(cfg.method, path, sequence, kinematics, limits, world, solver=cfg.solver)
         loop = ControlLoop(
             arm,
             hand,
@@ -302,6 +310,7 @@ def run_dryrun(cfg: DryRunConfig) -> dict[str, Any]:
         "fault": outcome.fault,
         "phase_start_s": outcome.phase_start,
         "rate_hz": cfg.control_rate_hz,
+        "solver": cfg.solver,
         "tactile": cfg.tactile,
         "tactile_noise": cfg.tactile_noise,
         "controller_ms": {"median": float(np.median(step_ms)), "max": float(np.max(step_ms))},

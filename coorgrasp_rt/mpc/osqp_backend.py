@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import osqp
 
-from coorgrasp_rt.mpc.qp import QP, QPSolution, SolverFailure
+from coorgrasp_rt.mpc.qp import QP, QPSolution, SolverFailure, clip_to_boxes, make_forces_consistent
 
 _SOLVED = {osqp.SolverStatus.OSQP_SOLVED}
 _INACCURATE = {osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
@@ -162,8 +162,8 @@ class OsqpSolver:
             self.reset()  # never warm-start from a failed iterate
             raise SolverFailure(qp.kind, str(result.info.status), int(status_val))
         x = np.array(result.x, dtype=np.float64)
-        _clip_boxes(qp, x)
-        _consistent_forces(qp, x)
+        clip_to_boxes(qp, x)
+        make_forces_consistent(qp, x)
         self._last_x = x
         self._last_n = qp.layout.n_joints
         return QPSolution(
@@ -176,30 +176,3 @@ class OsqpSolver:
             solve_time=elapsed,
             setup=fresh,
         )
-
-
-def _consistent_forces(qp: QP, x: np.ndarray) -> None:
-    """Make f_{t+1} exactly f_t + K_s J u for the (clipped) increments, in place (QPs with dynamics rows).
-
-    OSQP meets the dynamics equality to its tolerance only; the forces returned are the model's
-    prediction for the increments returned, which is what a controller should compare measurements to.
-    """
-    if not qp.has_block("dynamics"):
-        return
-    rows = qp.block("dynamics").rows
-    layout = qp.layout
-    A_dyn = qp.A[rows]
-    x[layout.forces] = qp.l[rows] - A_dyn[:, layout.increments] @ x[layout.increments]
-
-
-def _clip_boxes(qp: QP, x: np.ndarray) -> None:
-    """Clip variables that have identity box rows (joint_box, force_box) into those bounds, in place."""
-    layout = qp.layout
-    if qp.has_block("joint_box"):
-        rows = qp.block("joint_box").rows
-        s = layout.increments
-        x[s] = np.clip(x[s], qp.l[rows], qp.u[rows])
-    if qp.has_block("force_box"):
-        rows = qp.block("force_box").rows
-        s = layout.forces
-        x[s] = np.clip(x[s], qp.l[rows], qp.u[rows])

@@ -25,7 +25,7 @@ an INNER approximation: every feasible force lies in the true cone (vertices tou
 up: in the directions midway between vertices the admissible tangential force is μ̂ cos(π/K) f_n, so at
 most a fraction 1 − cos(π/K) of the cone's radius is lost (K = 8: 7.6 %, 16: 1.9 %, 32: 0.48 %,
 64: 0.12 %). The objective loses more than the radius (the optimum usually presses the cone, and the
-balance cost is small): see `DEFAULT_FACETS` for the measured gaps and why K = 32 is the default.
+balance cost is small): see `DEFAULT_FACETS` for the measured gaps and why K = 96 is the default.
 """
 
 from __future__ import annotations
@@ -67,15 +67,18 @@ W_VEL_IN_CONTACT_FACTOR = 100.0
 W_ACC = 0.001
 F_NORMAL_MAX = 100.0
 F_TANGENTIAL_MAX = 50.0
-DEFAULT_FACETS = 32
-"""Default facet count of the grasping MPC's polyhedral cone (0.48 % of the radius lost).
+DEFAULT_FACETS = 96
+"""Default facet count of the grasping MPC's polyhedral cone (0.05 % of the radius lost).
 
 Trade-off measured by tools/bench_mpc.py (true-cone SLSQP optimum as reference, 22-joint arm–hand):
-largest relative objective gap of the grasp QP 10–17 % at K = 16, ≈ 3 % at K = 32, 0.4–0.9 % at
-K = 64. Every facet row costs ADMM time: K = 64 roughly doubles the grasp solve against K = 32 and
-hits OSQP's iteration limit more often, so 32 is the default although it misses the 1 % goal. The gap
-is relative to small (well balanced) costs; pass facets=64 in `GraspInputs` where 1 % matters more
-than time."""
+largest relative objective gap of the grasp QP 10–17 % at K = 16, ≈ 3 % at K = 32, ≈ 1 % at K = 64,
+≈ 0.5 % at K = 96, ≈ 0.2 % at K = 128. The gap is relative to small (well balanced) costs. With the
+DAQP backend a facet row costs little (K = 96 adds ≈ 20 % to a grasp solve against K = 64), so 96
+meets the 1 % goal with margin. ADMM pays for every row: OSQP's default stays at
+`OSQP_DEFAULT_FACETS`."""
+OSQP_DEFAULT_FACETS = 32
+"""Facet count used with the OSQP backend: K = 64 roughly doubles OSQP's grasp solve against K = 32 and
+hits its iteration limit more often, so OSQP keeps 32 (≈ 3 % objective gap)."""
 FORCE_SUM_WEIGHT = 1e3
 """Default weight (N⁻²) of the soft force-sum term w (Σ f_n,t+1 − F_des)² of the grasping MPC.
 

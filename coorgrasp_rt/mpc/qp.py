@@ -189,3 +189,30 @@ def facet_directions(facets: int) -> FloatArray:
     out = np.stack([np.cos(theta), np.sin(theta)], axis=1)
     out.setflags(write=False)
     return out
+
+
+def make_forces_consistent(qp: QP, x: np.ndarray) -> None:
+    """Make f_{t+1} exactly f_t + K_s J u for the (clipped) increments, in place (QPs with dynamics rows).
+
+    A solver meets the dynamics equality to its tolerance only; the forces returned are the model's
+    prediction for the increments returned, which is what a controller should compare measurements to.
+    """
+    if not qp.has_block("dynamics"):
+        return
+    rows = qp.block("dynamics").rows
+    layout = qp.layout
+    A_dyn = qp.A[rows]
+    x[layout.forces] = qp.l[rows] - A_dyn[:, layout.increments] @ x[layout.increments]
+
+
+def clip_to_boxes(qp: QP, x: np.ndarray) -> None:
+    """Clip variables that have identity box rows (joint_box, force_box) into those bounds, in place."""
+    layout = qp.layout
+    if qp.has_block("joint_box"):
+        rows = qp.block("joint_box").rows
+        s = layout.increments
+        x[s] = np.clip(x[s], qp.l[rows], qp.u[rows])
+    if qp.has_block("force_box"):
+        rows = qp.block("force_box").rows
+        s = layout.forces
+        x[s] = np.clip(x[s], qp.l[rows], qp.u[rows])

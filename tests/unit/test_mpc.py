@@ -10,6 +10,7 @@ import pytest
 from coorgrasp_rt.contact import contact_frame, grasp_matrix_ncm, motion_contact_stiffness
 from coorgrasp_rt.mpc import (
     ApproachInputs,
+    DaqpSolver,
     GraspInputs,
     OsqpSolver,
     SlsqpReference,
@@ -25,6 +26,10 @@ from coorgrasp_rt.mpc import (
     true_cone_violation,
 )
 from coorgrasp_rt.mpc.balance import cone_generators
+from coorgrasp_rt.mpc.qp import QP
+
+BACKENDS = {"daqp": DaqpSolver, "osqp": OsqpSolver}
+backend = pytest.mark.parametrize("make", list(BACKENDS.values()), ids=list(BACKENDS))
 
 N_ARM, N_HAND = 2, 6
 N = N_ARM + N_HAND
@@ -108,7 +113,9 @@ def _circle(k: int, radius: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
     return positions, np.stack([contact_frame(-p) for p in positions])
 
 
-@pytest.mark.parametrize("solver", [None, OsqpSolver(), SlsqpReference()], ids=["nnls", "osqp", "slsqp"])
+@pytest.mark.parametrize(
+    "solver", [None, DaqpSolver(), OsqpSolver(), SlsqpReference()], ids=["nnls", "daqp", "osqp", "slsqp"]
+)
 def test_balance_analytic_cases(solver: object) -> None:
     pair = _circle(2)
     assert balance_test(*pair, solver).wrench_norm == pytest.approx(0.0, abs=1e-3)  # type: ignore[arg-type]
@@ -210,10 +217,11 @@ def _check_limits(inp: ApproachInputs | GraspInputs, u: np.ndarray) -> None:
     assert np.all(q_next[inside] <= inp.q_upper[inside] + 1e-15)
 
 
-def test_osqp_matches_slsqp_on_random_approach_instances() -> None:
+@backend
+def test_backend_matches_slsqp_on_random_approach_instances(make: type) -> None:
     rng = np.random.default_rng(7)
     reference = SlsqpReference(ftol=1e-12, maxiter=500)
-    solver = OsqpSolver()
+    solver = make()
     for trial in range(12):
         inp = approach_inputs(rng, int(rng.integers(0, 4)))
         qp = build_approach_qp(inp)
@@ -224,11 +232,12 @@ def test_osqp_matches_slsqp_on_random_approach_instances() -> None:
         _check_limits(inp, sol.increments)
 
 
+@backend
 @pytest.mark.parametrize("force_sum_weight", [None, 1e3], ids=["hard", "soft"])
-def test_osqp_matches_slsqp_on_random_grasp_instances(force_sum_weight: float | None) -> None:
+def test_backend_matches_slsqp_on_random_grasp_instances(make: type, force_sum_weight: float | None) -> None:
     rng = np.random.default_rng(8)
     reference = SlsqpReference(ftol=1e-12, maxiter=500)
-    solver = OsqpSolver()
+    solver = make()
     solved = 0
     for _ in range(12):
         inp = grasp_inputs(rng, int(rng.integers(1, 4)), facets=64)
@@ -240,7 +249,7 @@ def test_osqp_matches_slsqp_on_random_grasp_instances(force_sum_weight: float | 
             continue  # random instances may be infeasible in one step; the reference must agree
         solved += 1
         ref = reference.solve(qp)
-        # polygon ⊂ true cone: OSQP can only be worse, and by little with 64 facets (an accepted
+        # polygon ⊂ true cone: a backend can only be worse, and by little with 64 facets (an accepted
         # unconverged iterate may be a little better: it satisfies the constraints to 1e-3 only)
         slack = 1e-2 if sol.status.startswith("unconverged") else 1e-4
         assert sol.objective >= ref.objective * (1 - slack) - 1e-6
@@ -255,21 +264,23 @@ def test_osqp_matches_slsqp_on_random_grasp_instances(force_sum_weight: float | 
     assert solved >= (8 if force_sum_weight is None else 12)  # soft: never infeasible
 
 
-def test_limits_hold_even_when_q_d_starts_outside_them() -> None:
+@backend
+def test_limits_hold_even_when_q_d_starts_outside_them(make: type) -> None:
     rng = np.random.default_rng(9)
     inp = approach_inputs(rng, 1)
     q_d = inp.q_desired.copy()
     q_d[3] = UPPER[3] + 0.1  # beyond the limit by more than one step
     q_d[4] = UPPER[4] - 0.001  # just inside
     inp = replace_inputs(inp, q_desired=q_d, guide_next=q_d + 0.05)
-    sol = OsqpSolver().solve(build_approach_qp(inp))
+    sol = make().solve(build_approach_qp(inp))
     assert sol.increments[3] == pytest.approx(-STEP[3])  # pulled back at full speed
     assert q_d[4] + sol.increments[4] <= UPPER[4]
 
 
-def test_workspace_is_reused_while_the_pattern_holds() -> None:
+@backend
+def test_workspace_is_reused_while_the_pattern_holds(make: type) -> None:
     rng = np.random.default_rng(10)
-    solver = OsqpSolver()
+    solver = make()
     first = solver.solve(build_approach_qp(approach_inputs(rng, 2)))
     second = solver.solve(build_approach_qp(approach_inputs(rng, 2)))
     third = solver.solve(build_approach_qp(approach_inputs(rng, 3)))
@@ -277,20 +288,61 @@ def test_workspace_is_reused_while_the_pattern_holds() -> None:
     assert solver.setups == 2
 
 
-def test_solver_failure_on_infeasible_instances() -> None:
+@backend
+def test_solver_failure_on_infeasible_instances(make: type) -> None:
     rng = np.random.default_rng(11)
     inp = approach_inputs(rng, 2)
     with pytest.raises(SolverFailure) as info:
-        OsqpSolver().solve(build_approach_qp(replace_inputs(inp, force_limit=-1.0)))
+        make().solve(build_approach_qp(replace_inputs(inp, force_limit=-1.0)))
     assert "infeasible" in info.value.status and info.value.kind == "approach"
     grasp = replace_inputs(grasp_inputs(rng, 2), force_sum_weight=None)  # the paper's hard Eq. 15
     with pytest.raises(SolverFailure):
-        OsqpSolver().solve(build_grasp_qp(replace_inputs(grasp, desired_total_force=1e4)))
+        make().solve(build_grasp_qp(replace_inputs(grasp, desired_total_force=1e4)))
     with pytest.raises(SolverFailure):
         SlsqpReference().solve(build_grasp_qp(replace_inputs(grasp, desired_total_force=1e4)))
     # the default soft sum makes the same unreachable target a solvable step that gets as close as it can
     target = float(grasp.forces[0::3].sum()) + 30.0  # beyond one step's reach of these fingers
-    soft = OsqpSolver().solve(build_grasp_qp(replace_inputs(grasp, desired_total_force=target, force_sum_weight=1e3)))
+    soft = make().solve(build_grasp_qp(replace_inputs(grasp, desired_total_force=target, force_sum_weight=1e3)))
     assert grasp.forces[0::3].sum() < soft.forces[0::3].sum() < target
     with pytest.raises(ValueError):
         replace_inputs(grasp, forces=np.zeros(0), contact_jacobian=np.zeros((0, N)), stiffness=np.zeros((0, 0)))
+
+
+def test_daqp_warm_start_follows_a_closed_loop_sequence_exactly() -> None:
+    """Warm-started DAQP gives the cold answer on a sequence of grasp QPs that drift step by step."""
+    rng = np.random.default_rng(12)
+    warm = DaqpSolver()
+    base = grasp_inputs(rng, 3, facets=32)
+    for step in range(6):
+        inp = replace_inputs(base, q_desired=base.q_desired + 0.01 * step, desired_total_force=1.0 + 0.3 * step)
+        qp = build_grasp_qp(inp)
+        hot, cold = warm.solve(qp), DaqpSolver().solve(qp)
+        assert hot.setup == (step == 0)
+        np.testing.assert_allclose(hot.x, cold.x, atol=1e-7)
+        assert hot.objective == pytest.approx(cold.objective, rel=1e-9, abs=1e-12)
+    assert warm.setups == 1
+
+
+def test_daqp_reads_scaled_single_variable_rows_as_bounds() -> None:
+    """A row a·x_j with a ≠ 1 is a bound l/a ≤ x_j ≤ u/a; a second row on the same variable stays a row."""
+    import scipy.sparse as sp
+
+    from coorgrasp_rt.mpc.qp import ConstraintBlock, VariableLayout
+
+    P = sp.csc_matrix(np.diag([1.0, 1.0]))
+    A = sp.csc_matrix(np.array([[2.0, 0.0], [0.0, 1.0], [1.0, 0.0]]))
+    qp = QP(
+        kind="approach",
+        P=sp.triu(P, format="csc"),
+        q=np.array([-10.0, 10.0]),
+        A=A,
+        l=np.array([-2.0, -3.0, -np.inf]),
+        u=np.array([2.0, 3.0, 0.5]),
+        layout=VariableLayout(n_joints=2, n_contacts=0),
+        blocks=(ConstraintBlock("joint_box", slice(0, 3), "test rows"),),
+        constant=0.0,
+        initial_guess=np.zeros(2),
+    )
+    sol = DaqpSolver().solve(qp)
+    np.testing.assert_allclose(sol.x, [0.5, -3.0], atol=1e-9)  # x0 ≤ min(2/2, 0.5), x1 ≥ −3
+    assert sol.objective == pytest.approx(0.5 * (0.25 + 9.0) - 5.0 - 30.0)
