@@ -33,7 +33,9 @@ episodes, std the population std as in `tools.episodes.summarize`):
 - Table II: SR, Pos. (mm), Rot. (°), Wrench per hand × method, unperturbed (offset 0), noise 0;
 - Fig. 6: per method, each offset distance (0 vs 2 cm), noise 0, episodes pooled over hands;
 - Table IV (only if the jsonl has a noise scale > 0): CoorGrasp per noise scale (and offset),
-  pooled over hands.
+  pooled over hands. As in the paper, noise scales > 0 run CoorGrasp only (when it is among the
+  methods) and on the unperturbed placement only (when offset 0 is among the offsets); scale 0 runs
+  everything.
 
 Exit codes: 0 done, 1 some episodes ended in an error (they are retried on the next run), 2 bad
 input (nothing run), 130 interrupted.
@@ -58,6 +60,8 @@ from pathlib import Path
 from typing import Any
 
 EXIT_OK, EXIT_ERRORS, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+NOISE_METHOD = "coorgrasp"
+"""Noise scales > 0 run this method only, unperturbed (paper Table IV: CoorGrasp, setting of §V-A.1)."""
 PAPER_HANDS = ("shadow", "allegro", "leap")  # the paper's column order
 METHOD_ORDER = ("open-loop", "feedback", "no-arm", "independent-forces", "coorgrasp")
 METHOD_LABELS = {
@@ -220,7 +224,11 @@ def plan_episodes(cfg: GraspsConfig) -> Plan:
             seed = cfg.seed + rep
             for noise in cfg.noise:
                 for distance, offset, direction in offsets:
+                    if noise > 0.0 and distance > 0.0 and any(d == 0.0 for d, _, _ in offsets):
+                        continue  # Table IV's protocol: sensing noise on the unperturbed placement
                     for method in cfg.methods:
+                        if noise > 0.0 and method != NOISE_METHOD and NOISE_METHOD in cfg.methods:
+                            continue  # … and for CoorGrasp only
                         eid = episode_id(hand, method, entry.plan_sha256, offset, noise, seed, cfg.tactile)
                         episodes.append(
                             EpisodeSpec(

@@ -214,6 +214,19 @@ def test_sampling_is_seeded_and_cycles():
     assert {e.seed for e in episodes} == {3, 4}
 
 
+def test_noise_scales_run_coorgrasp_unperturbed_only():
+    """Table IV's protocol: noise > 0 adds CoorGrasp episodes at offset 0, not every method × placement."""
+    cfg = bench_grasps.GraspsConfig(
+        methods=("coorgrasp", "open-loop"), n=3, offsets=(0.0, 0.02), noise=(0.0, 0.1, 0.5), seed=3
+    )
+    episodes = bench_grasps.plan_episodes(cfg).episodes
+    clean = [e for e in episodes if e.noise == 0.0]
+    noisy = [e for e in episodes if e.noise > 0.0]
+    assert len(clean) == 3 * 9 * 2
+    assert len(noisy) == 3 * 2 and {e.method for e in noisy} == {"coorgrasp"}
+    assert all(e.offset_m == 0.0 for e in noisy)
+
+
 def test_progress_without_a_tty_prints_lines_not_carriage_returns():
     stream = io.StringIO()
     progress = bench_grasps.Progress(20, stream)
