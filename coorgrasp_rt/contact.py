@@ -83,9 +83,14 @@ def grasp_matrix_ncm(positions: ArrayLike, frames: ArrayLike) -> FloatArray:
     if m == 0:
         return G
     arms_cm = (p - p.mean(axis=0)) * MOMENT_ARM_CM_PER_M
-    # column 3i + k is frame row k of contact i (force part) and p̃_i × that row (moment part); vectorised
-    G[:3] = r.reshape(3 * m, 3).T
-    G[3:] = np.cross(np.repeat(arms_cm, 3, axis=0), r.reshape(3 * m, 3)).T
+    # column 3i + k is frame row k of contact i (force part) and p̃_i × that row (moment part); the
+    # cross product is written out (np.cross costs more than the rest of the function on a few contacts)
+    rows = r.reshape(3 * m, 3).T  # (3, 3m)
+    a = np.repeat(arms_cm, 3, axis=0).T  # (3, 3m)
+    G[:3] = rows
+    G[3] = a[1] * rows[2] - a[2] * rows[1]
+    G[4] = a[2] * rows[0] - a[0] * rows[2]
+    G[5] = a[0] * rows[1] - a[1] * rows[0]
     return G
 
 

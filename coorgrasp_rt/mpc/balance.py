@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
@@ -93,21 +94,27 @@ def balance_test(
     return BalanceResult(norm, solution.forces, solution.objective, solution, solution.solve_time)
 
 
+@lru_cache(maxsize=32)
 def cone_generators(mu: float, facets: int) -> FloatArray:
     """(3, K) edge generators [1, μ̂ cos φ_k, μ̂ sin φ_k], φ_k = (2k+1)π/K, of the inscribed K-gon cone.
 
     Their non-negative combinations are exactly the forces satisfying the K facet rows of the QPs.
+    Cached and read-only (the balance test runs every approach step).
     """
     phi = (2.0 * np.arange(facets) + 1.0) * np.pi / facets
-    return np.stack([np.ones(facets), mu * np.cos(phi), mu * np.sin(phi)])
+    out = np.stack([np.ones(facets), mu * np.cos(phi), mu * np.sin(phi)])
+    out.setflags(write=False)
+    return out
 
 
 def _exact_balance_forces(G: FloatArray, mu: float, facets: int) -> FloatArray:
     m = G.shape[1] // 3
-    V = cone_generators(mu, int(facets))
-    M = (G.reshape(6, m, 3) @ V).reshape(6, m * facets)  # 6 × mK, contact-major columns
+    V = cone_generators(float(mu), int(facets))
+    E = np.empty((7, m * facets))
+    M = E[:6]
+    M[:] = (G.reshape(6, m, 3) @ V).reshape(6, m * facets)  # 6 × mK, contact-major columns
     rho = max(1.0, float(np.abs(M).max()))
-    E = np.vstack([M, np.full((1, M.shape[1]), rho)])
+    E[6] = rho
     target = np.zeros(7)
     target[6] = rho
     lam, _ = nnls(E, target, maxiter=50 * E.shape[1])
