@@ -164,3 +164,31 @@ def motion_contact_stiffness(
 def predict_force_change(stiffness: ArrayLike, jacobian_desired: ArrayLike, dq_desired: ArrayLike) -> FloatArray:
     """Δf = K_s J(q_d) Δq_d (Eq. 8): predicted change of stacked contact forces (3m, N, contact frames)."""
     return np.asarray(stiffness) @ (np.asarray(jacobian_desired) @ np.asarray(dq_desired, dtype=np.float64))
+
+
+def pending_contact_force(
+    stiffness: ArrayLike,
+    jacobian_desired: ArrayLike,
+    jacobian_actual: ArrayLike,
+    joint_stiffness: ArrayLike,
+    forces: ArrayLike,
+    q_desired: ArrayLike,
+    q_measured: ArrayLike,
+    joints: ArrayLike | None = None,
+) -> FloatArray:
+    """Contact force (3m, N) still to come once the joints settle on q_d (quasi-static model, Eq. 5–8).
+
+    At equilibrium q = q_d − K_p⁻¹ J(q)ᵀ f, so a joint that lags further still has the way
+    Δq = (q_d − q) − K_p⁻¹ J(q)ᵀ f to go, which adds K_s J(q_d) Δq of force when it arrives (Eq. 8).
+    `joints` (bool, n) restricts Δq to the joints the caller moves (the hand in the grasping phase).
+    Zero when the measurement is already at equilibrium; large when a fast loop outruns the fingers.
+    """
+    K_s = np.asarray(stiffness, dtype=np.float64)
+    Jd = np.asarray(jacobian_desired, dtype=np.float64)
+    Ja = np.asarray(jacobian_actual, dtype=np.float64)
+    kp = np.asarray(joint_stiffness, dtype=np.float64).reshape(-1)
+    f = np.asarray(forces, dtype=np.float64).reshape(-1)
+    settle = np.asarray(q_desired, dtype=np.float64) - np.asarray(q_measured, dtype=np.float64) - (Ja.T @ f) / kp
+    if joints is not None:
+        settle = np.where(np.asarray(joints, dtype=bool), settle, 0.0)
+    return K_s @ (Jd @ settle)

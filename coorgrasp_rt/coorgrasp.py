@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from coorgrasp_rt.contact import OBJECT_STIFFNESS_SIM, motion_contact_stiffness
+from coorgrasp_rt.contact import OBJECT_STIFFNESS_SIM, motion_contact_stiffness, pending_contact_force
 from coorgrasp_rt.contact_sets import ContactSet, merge_by_link
 from coorgrasp_rt.controller import GraspSequence, StepResult
 from coorgrasp_rt.guiding import GuidingPath
@@ -39,6 +39,12 @@ from coorgrasp_rt.mpc import (
     make_solver,
 )
 from coorgrasp_rt.types import FloatArray, JointLimits, Observation, Phase
+
+LAG_COMPENSATION_PERIOD = 0.05
+"""[s] Below this control period (above 20 Hz) the grasping MPC accounts for fingers still settling on
+their last command. Measured on the default box grasp: at 100 Hz without it the forces overshoot
+(‖w̄‖ before lifting 0.39–0.59, 1.9–2.5 mm object motion), with it 0.05–0.06 and 0.6–0.9 mm; at
+10 Hz the fingers settle within a period and both ways give ≈ 0.6 mm."""
 
 
 class ControllerAbort(RuntimeError):
@@ -64,6 +70,9 @@ class MpcConfig:
     solve_budget: float = 0.02  # [s] time limit per solve (at most 40 % of the control period)
     facets: int | None = None  # polyhedral cone facets (None: the backend's default, DAQP 96, OSQP 32)
     solver: str = DEFAULT_BACKEND  # QP backend: "daqp" (dense active set) or "osqp" (ADMM)
+    # grasp phase: add the force still to come from fingers that lag their command (see
+    # `pending_contact_force`); None: on when the control period is shorter than LAG_COMPENSATION_PERIOD
+    lag_compensation: bool | None = None
 
     def __post_init__(self) -> None:
         for name in ("final_force", "mu", "balance_threshold", "object_stiffness", "approach_force"):
@@ -128,6 +137,8 @@ class CoorGraspController:
         self.approach_solver = make_solver(self.config.solver, time_limit=budget)
         self.grasp_solver = make_solver(self.config.solver, time_limit=budget)
         self.facets = self.config.facets if self.config.facets is not None else default_facets(self.config.solver)
+        lag = self.config.lag_compensation
+        self.lag_compensation = dt < LAG_COMPENSATION_PERIOD if lag is None else lag
         # Optional hook that sees every QP before it is solved (benchmarks record closed-loop instances).
         self.qp_observer: Callable[[Any], None] | None = None
         self.reset_state(path.start)
@@ -215,6 +226,9 @@ class CoorGraspController:
         J_d = self._contact_jacobians(contacts, self.q_d) * hand_only
         J_q = self._contact_jacobians(contacts, q_meas) * hand_only
         K_s = motion_contact_stiffness(J_d, J_q, self.kp, self.config.object_stiffness)
+        forces = contacts.stacked_forces
+        if self.lag_compensation:
+            forces = forces + pending_contact_force(K_s, J_d, J_q, self.kp, forces, self.q_d, q_meas, hand_only)
         w_guide, w_vel = grasp_joint_weights(self.arm_mask, self._fingers_in_contact(contacts))
         extra: dict[str, Any] = {"facets": self.facets}
         if self.config.independent_forces:
@@ -230,7 +244,7 @@ class CoorGraspController:
             contact_frames=contacts.frames,
             contact_jacobian=J_d,
             stiffness=K_s,
-            forces=contacts.stacked_forces,
+            forces=forces,
             desired_total_force=self.f_des,
             q_lower=self.limits.lower,
             q_upper=self.limits.upper,

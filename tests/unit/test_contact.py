@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
@@ -13,10 +11,9 @@ from coorgrasp_rt.contact import (
     motion_contact_stiffness,
     normalized_wrench,
     normalized_wrench_norm,
+    pending_contact_force,
     predict_force_change,
 )
-
-os.environ.setdefault("MENAGERIE_ROOT", "/work/shared/menagerie")
 
 
 def test_contact_frame_is_right_handed_orthonormal_and_deterministic() -> None:
@@ -146,3 +143,20 @@ def test_motion_contact_stiffness_against_quasi_static_equilibrium_on_leap_index
         dq[j] = h
         numeric = (equilibrium(q_d + dq)[1] - equilibrium(q_d - dq)[1]) / (2 * h)
         np.testing.assert_allclose(predicted[:, j], numeric, atol=0.05 * np.linalg.norm(numeric) + 1e-6)
+
+
+def test_pending_force_is_zero_at_equilibrium_and_the_model_step_when_lagging() -> None:
+    rng = np.random.default_rng(3)
+    n, m = 5, 2
+    J = rng.normal(scale=0.05, size=(3 * m, n))
+    kp = rng.uniform(1.0, 4.0, n)
+    K_s = motion_contact_stiffness(J, J, kp, 1e4)
+    f = rng.uniform(0.1, 1.0, 3 * m)
+    q_d = rng.normal(size=n)
+    q_eq = q_d - (J.T @ f) / kp  # quasi-static equilibrium of Eq. 5
+    np.testing.assert_allclose(pending_contact_force(K_s, J, J, kp, f, q_d, q_eq), 0.0, atol=1e-12)
+    lag = rng.normal(scale=0.01, size=n)
+    np.testing.assert_allclose(pending_contact_force(K_s, J, J, kp, f, q_d, q_eq - lag), K_s @ J @ lag, atol=1e-12)
+    only = np.arange(n) < 2  # joints outside the mask never count
+    expected = K_s @ J @ np.where(only, lag, 0.0)
+    np.testing.assert_allclose(pending_contact_force(K_s, J, J, kp, f, q_d, q_eq - lag, only), expected, atol=1e-12)

@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import os
-
 import mujoco
 import numpy as np
 import pytest
 
 from coorgrasp_rt.contact import contact_frame
 from coorgrasp_rt.kinematics import RobotKinematics, pose_error, rotation_vector
-
-os.environ.setdefault("MENAGERIE_ROOT", "/work/shared/menagerie")
 
 LEAP_JOINTS = (
     *(f"{f}_{j}" for f in ("if", "mf", "rf") for j in ("mcp", "rot", "pip", "dip")),
