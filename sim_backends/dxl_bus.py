@@ -14,11 +14,17 @@ Return Delay Time (2 µs units) delays every status packet; Status Return Level 
 Physics (current-based position control, Operating Mode 5): Goal Position drives the model's joint through the
 model's own position actuator (kp 3 N·m/rad in the LEAP model; the P/I/D registers are stored but the loop is the
 model's, as in the in-process `SimHand`), and the servo's torque is capped by its current: every physics step
-(on the physics thread, under `rt.lock`) the actuator target is set to
+(on the physics thread, under `rt.lock`) the present position, velocity and force of the 16 joints are copied
+into the bus's own state and the actuator target is set to
 ``q + clip(q_goal − q, ±K_t·I_cap / kp)`` so the actuator force never exceeds ``K_t·I_cap``, with
 ``I_cap = min(Goal Current, Current Limit)`` in mode 5 and Current Limit in modes 3/4. While torque is off (or
 after a hardware error, or in an operating mode not emulated: 0, 1, 16) the target follows the joint, so the
 finger is limp and a Goal Position write is stored but ignored.
+Threads and locks: the bus thread never takes `rt.lock`. It answers from that per-step copy (present values are
+at most one physics step, 2 ms, old; a real servo samples its sensors at its own rate too) and hands goals and
+limits to the physics step through the bus's own lock (`_lock`, taken inside `rt.lock` on the physics thread,
+never the other way round). Why: the physics thread also runs the Tac3D capture and the ground-truth log under
+`rt.lock`; answering under it made a sync read wait 1–5 ms now and then.
 Present Current = actuator force / K_t (1 mA per unit), clipped to ±I_cap; K_t = 0.93 N·m / 1.80 A ≈ 0.517 N·m/A,
 the XC330-M288-T stall point at 5 V from the ROBOTIS e-Manual (a stall-point ratio, not a measured constant).
 
@@ -231,8 +237,10 @@ class DxlBusEmulator:
         self._band = np.zeros(len(order))
         self._cap_ma = np.zeros(len(order))
         self._start = wall.monotonic()
+        self._lock = threading.RLock()  # motors' memory, actuation arrays, present-state copy, faults
         with rt.lock:
             q = world.joint_positions()[self._index]
+            self._present = (q, world.joint_velocities()[self._index], world.joint_efforts()[self._index])
         for k, motor in enumerate(order):
             ticks = round(motor.motor_angle(float(q[k])) / RAD_PER_TICK)
             motor.set("goal_position", ticks)
@@ -269,7 +277,7 @@ class DxlBusEmulator:
 
     def register(self, motor_id: int, name: str) -> int:
         """A register's present value (for tests and tools)."""
-        with self.rt.lock:
+        with self._lock:
             if _R[name].address >= _LIVE_START:
                 self._refresh()
             return self._motors[motor_id].get(name)
@@ -277,7 +285,7 @@ class DxlBusEmulator:
     def inject(self, fault: str) -> None:
         if fault not in FAULTS:
             raise ValueError(f"unknown fault {fault!r} (known: {', '.join(FAULTS)})")
-        with self.rt.lock:
+        with self._lock:
             if fault == "dxl-corrupt":
                 self._corrupt_next = True
             elif fault == "dxl-overload":
@@ -289,7 +297,7 @@ class DxlBusEmulator:
 
     def clear_faults(self) -> None:
         """End `dxl-drop` (a hardware error stays until the motor is rebooted, as on a real motor)."""
-        with self.rt.lock:
+        with self._lock:
             self._faults.clear()
             self._corrupt_next = False
 
@@ -309,7 +317,7 @@ class DxlBusEmulator:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # --- physics side (physics thread, rt.lock held) --------------------------------------------------
+    # --- actuation and present state (`_lock` held; `_actuate` runs on the physics thread under rt.lock) --------
 
     def _update_actuation(self, motor: _Motor) -> None:
         k = self._slot[motor.wiring.motor_id]
@@ -327,15 +335,16 @@ class DxlBusEmulator:
             return
         world = self.rt.world
         q = world.joint_positions()[self._index]
-        error = np.clip(self._goal - q, -self._band, self._band)
-        world.set_command(self._index, np.where(self._enabled, q + error, q))
+        present = (q, world.joint_velocities()[self._index], world.joint_efforts()[self._index])
+        with self._lock:
+            self._present = present
+            error = np.clip(self._goal - q, -self._band, self._band)
+            command = np.where(self._enabled, q + error, q)
+        world.set_command(self._index, command)
 
     def _refresh(self) -> None:
-        """Present registers of every motor from the simulation (rt.lock held); once per instruction."""
-        world = self.rt.world
-        q = world.joint_positions()[self._index]
-        qd = world.joint_velocities()[self._index]
-        force = world.joint_efforts()[self._index]
+        """Present registers of every motor from the last physics step's copy (`_lock` held); once per instruction."""
+        q, qd, force = self._present
         tick = int((wall.monotonic() - self._start) * 1000) % 32768
         current = np.clip(force / self.nm_per_ampere * 1e3, -self._cap_ma, self._cap_ma) * self._sign
         current = np.where(self._enabled, np.rint(current), 0).astype(int).tolist()
@@ -444,7 +453,7 @@ class DxlBusEmulator:
         inst = packet.instruction
         if inst == Instruction.STATUS:
             return []  # another device's status (or an echo)
-        with self.rt.lock:
+        with self._lock:
             self._refresh()
             if inst == Instruction.SYNC_READ or inst == Instruction.FAST_SYNC_READ:
                 return self._sync_read(packet, fast=inst == Instruction.FAST_SYNC_READ)

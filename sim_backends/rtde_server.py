@@ -10,9 +10,12 @@ and integration tests. It behaves like a UR controller where the driver can tell
   disconnect), start (refused without an output recipe), pause, input data packages. A refused recipe is
   answered with recipe id 0 (an emulator choice; UR's clients reject such replies by their types anyway).
   Each request gets exactly one reply of its own type, in order; text messages (v2 layout) report errors.
-- Streaming: one controller thread ticks at `frequency_limit` (2 ms at 500 Hz) of wall time and sends each
-  started client the newest state at its requested rate (a 125 Hz client gets every 4th tick). Missed ticks
-  are skipped, as a controller short of time does, so `timestamp` (tick × period) then jumps. A client whose
+- Streaming: one controller thread ticks at `frequency_limit` (2 ms at 500 Hz) of wall time, on absolute
+  deadlines, and sends each started client the newest state at its requested rate (a 125 Hz client gets every
+  4th tick); packages are built `send_lead_s` (0.8 ms) ahead and sent on the deadline (see `_tick_loop`).
+  Missed ticks are skipped, as a controller short of time does, so `timestamp` (tick × period) then jumps.
+  `send_lateness()` gives the recent ticks' send times relative to their deadlines (the emulator's own pacing,
+  apart from anything the network or the client adds). A client whose
   unsent backlog exceeds 256 kB (it stopped draining) is disconnected, as a real controller does.
 - The servo program: a script uploaded on the secondary port is accepted if its first line is a
   `coorgrasp_servo` header (`drivers.ur.servo_program.parse_header`); a real controller would instead run the
@@ -46,6 +49,7 @@ import socket
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import mujoco
@@ -100,6 +104,13 @@ def rotation_vector(xmat: np.ndarray) -> np.ndarray:
         return np.zeros(3)
     angle = 2.0 * math.atan2(s, float(quat[0]))
     return quat[1:] / s * angle
+
+
+def _sleep_until(deadline: float) -> None:
+    """Sleep until `time.perf_counter()` reaches `deadline` (returns at once if it has)."""
+    remaining = deadline - time.perf_counter()
+    if remaining > 0:
+        time.sleep(remaining)
 
 
 # --- the servo program's semantics ---------------------------------------------------------------------
@@ -243,9 +254,14 @@ class RtdeServer:
         frequency_limit: float = 500.0,
         joint_names: tuple[str, ...] = ARM_JOINTS,
         script_idle_timeout_s: float = 2.0,
+        send_lead_s: float = 0.0008,
     ) -> None:
         if not (math.isfinite(frequency_limit) and 1.0 <= frequency_limit <= 1000.0):
             raise ValueError(f"frequency_limit must be in [1, 1000] Hz, got {frequency_limit}")
+        if not (math.isfinite(send_lead_s) and 0.0 <= send_lead_s < 1.0 / frequency_limit):
+            raise ValueError(f"send_lead_s must be in [0, one period), got {send_lead_s}")
+        self.send_lead_s = float(send_lead_s)
+        self._send_lateness: deque[float] = deque(maxlen=4096)
         self.rt = rt
         self.frequency_limit = float(frequency_limit)
         self.period = 1.0 / self.frequency_limit
@@ -651,23 +667,52 @@ class RtdeServer:
         world.set_command(self.arm_index, world.joint_positions()[self.arm_index])
 
     def _tick_loop(self) -> None:
+        """Controller ticks on absolute deadlines t0 + k·period: build ahead, send on the deadline.
+
+        Each tick sleeps until `send_lead_s` before its deadline, runs the program and encodes every client's
+        package from the newest state (the world steps in 2 ms, so the state is the same one it would be at the
+        deadline, or one step older), then sleeps again until the deadline itself and only sends. So the send
+        time carries the sleep's wake-up jitter alone, not the varying cost of building the packages (0.1–0.5 ms)
+        nor a wait for the world lock. Deadlines come from the tick count, never from the previous wake-up, so
+        lateness does not accumulate. A tick found late by a whole period or more is skipped (`skipped_ticks`),
+        as a controller short of time does; the timestamp then jumps. No busy-wait: measured on these machines
+        a 1 ms sleep wakes 0.04 ms (p50) / 0.10–0.12 ms (p99) late under SCHED_FIFO, well inside the 1 ms p99
+        budget, while spinning even the last 0.3 ms of each 2 ms period would cost a sixth of a core.
+        """
         period = self.period
-        last_tick = -1
+        tick = int((time.perf_counter() - self._t0) / period) + 1
+        ticks = 1  # controller periods since the previous tick that ran
         while self._running.is_set():
-            now = time.perf_counter() - self._t0
-            tick = int(now / period)
-            if tick <= last_tick:
-                time.sleep(max(0.0, (last_tick + 1) * period - now))
-                continue
-            skipped = tick - last_tick - 1 if last_tick >= 0 else 0
-            self.skipped_ticks += skipped
-            last_tick = tick
+            deadline = self._t0 + tick * period
+            _sleep_until(deadline - self.send_lead_s)
+            late = time.perf_counter() - deadline
+            if late >= period:  # woke a whole tick (or more) late: skip the ticks missed
+                missed = int(late / period)
+                self.skipped_ticks += missed
+                tick += missed
+                ticks += missed
+                deadline += missed * period
             try:
-                self._tick(tick, skipped + 1)
+                outgoing = self._tick(tick, ticks)
             except Exception:  # the controller loop must survive anything one tick does
                 _log.exception("RTDE emulator: controller tick failed")
+                outgoing = []
+            _sleep_until(deadline)
+            if outgoing:
+                self._send_lateness.append(time.perf_counter() - deadline)
+            for client, package in outgoing:
+                if client.send(package):
+                    client.sent += 1
+                    self.packages_sent += 1
+            tick += 1
+            ticks = 1
 
-    def _tick(self, tick: int, ticks: int) -> None:
+    def send_lateness(self) -> list[float]:
+        """How late [s] after its tick's deadline each recent tick started sending (the newest 4096 ticks)."""
+        return list(self._send_lateness)
+
+    def _tick(self, tick: int, ticks: int) -> list[tuple[_Client, bytes]]:
+        """One controller tick: run the program, snapshot the state, encode each due package (not sent yet)."""
         stamp = tick * self.period
         with self.rt.lock:
             faults = frozenset(self._faults)
@@ -675,9 +720,10 @@ class RtdeServer:
             values = self._snapshot(stamp, faults)
         self.ticks += 1
         if "rtde-stall" in faults:
-            return
+            return []
         with self._lock:
             clients = [c for c in self._clients if c.started and not c.dead]
+        outgoing = []
         for client in clients:
             for output in client.outputs:
                 output.phase += ticks * output.frequency / self.frequency_limit
@@ -689,9 +735,8 @@ class RtdeServer:
                             for name, t in zip(output.recipe.names, output.recipe.types, strict=True)
                         }
                     )
-                    if client.send(package):
-                        client.sent += 1
-                        self.packages_sent += 1
+                    outgoing.append((client, package))
+        return outgoing
 
     def _run_program(self, stamp: float) -> None:
         executor = self._executor

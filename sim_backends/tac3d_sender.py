@@ -7,9 +7,13 @@ units (`drivers.tac3d.convert.to_wire`: mm, N, N·mm; InitializeProgress 100 onc
 the sensor index and the simulated capture time as the head timestamp (the sensor's own clock).
 
 Captures run on the physics thread (`rt.every(1 / frame_rate, ...)`, so each frame sees the contacts of
-its instant under the world lock). Frames are then encoded and sent either on a sender thread
-(`send_from="thread"`, default) or right there on the physics thread (`"physics"`); see
-`tools/bench_tac3d.py` for the latency of each.
+its instant under the world lock). With `send_from="thread"` (default) and sensors that expose their pad
+loads (`SimTac3DArray.loads()` and `models`), only the loads are taken there (≈ 0.05 ms); synthesising the
+400-marker frames (`Tac3DModel.poll`, 0.5–2 ms for four pads), encoding and sending happen on the sender
+thread. Why: the whole capture used to hold the world lock for 1–5 ms every 33 ms, and the Dynamixel bus
+and the RTDE controller tick, which take the same lock, answered that much later. Other sensors (test
+stand-ins with only `capture`/`drain`) are captured whole under the lock; with `"physics"` frames are also
+encoded and sent right there on the physics thread. See `tools/bench_tac3d.py` for the latency of each.
 
 Commands arriving on a sensor's socket: `$C` resets that sensor's force bias (the simulated drift; the
 real sensor takes its current state as zero, so zero an unloaded pad), `$Q` stops that sensor's sending
@@ -21,7 +25,8 @@ random length, late packets of the previous frame, undecodable one-packet frames
 frame's good datagrams from the same socket.
 
 `rt` needs only `lock` and `every(period, callback)`, `sensors` only `mounts` (finger → `SensorMount`),
-`frame_rate`, `capture(time)` and `drain()` (and `models` for `$C`), so tests may pass light stand-ins.
+`frame_rate`, `capture(time)` and `drain()` (and `models` for `$C`, `loads()` for the split above), so tests
+may pass light stand-ins.
 Closing stops capturing (the registered callback becomes a no-op: `RealtimeWorld` cannot unregister).
 """
 
@@ -118,7 +123,12 @@ class Tac3DSenders:
         except OSError:
             self._close_sockets()
             raise
-        self._queue: queue.SimpleQueue[tuple[TactileFrame, float] | None] = queue.SimpleQueue()
+        # Frames to send, or (capture time, pad loads, stamp) to synthesise first (see the module docstring).
+        self._queue: queue.SimpleQueue[tuple[Any, float] | None] = queue.SimpleQueue()
+        self._split = self.config.send_from == "thread" and (
+            callable(getattr(sensors, "loads", None)) and hasattr(sensors, "models")
+        )
+        self._model_lock = threading.Lock()  # Tac3DModel state: frame synthesis and `$C` bias resets
         self._threads = [threading.Thread(target=self._command_loop, name="tac3d-sim-commands", daemon=True)]
         if self.config.send_from == "thread":
             self._threads.append(threading.Thread(target=self._send_loop, name="tac3d-sim-sender", daemon=True))
@@ -178,32 +188,55 @@ class Tac3DSenders:
 
     # -- capture and send -----------------------------------------------------------------------------------
     def _on_capture(self, sim_time: float) -> None:
-        """Physics thread, world lock held: sample the pads, hand the frames to the sender."""
+        """Physics thread, world lock held: sample the pads (or only their loads), hand over to the sender."""
         if self._closed.is_set():
             return
         began = time.perf_counter()
-        self.sensors.capture(sim_time)
-        frames = self.sensors.drain()
-        stamp = time.monotonic()
+        if self._split:
+            if getattr(self.sensors, "enabled", True):
+                self._queue.put(((sim_time, self.sensors.loads()), time.monotonic()))
+        else:
+            with self._model_lock:
+                self.sensors.capture(sim_time)
+                frames = self.sensors.drain()
+            stamp = time.monotonic()
+            self._note_captures(frames, stamp)
+            for frame in frames:
+                if self.config.send_from == "physics":
+                    self._send(frame)
+                else:
+                    self._queue.put((frame, stamp))
+        with self._lock:
+            self._callback_seconds.append(time.perf_counter() - began)
+
+    def _note_captures(self, frames: list[TactileFrame], stamp: float) -> None:
         with self._lock:
             for frame in frames:
                 self._captures[(frame.sn, frame.index)] = stamp
             while len(self._captures) > self.config.capture_log:
                 self._captures.popitem(last=False)
-        for frame in frames:
-            if self.config.send_from == "physics":
-                self._send(frame)
-            else:
-                self._queue.put((frame, stamp))
-        with self._lock:
-            self._callback_seconds.append(time.perf_counter() - began)
+
+    def _synthesise(self, sim_time: float, loads: dict[str, Any]) -> list[TactileFrame]:
+        """Sender thread: the pads' frames from loads taken at `sim_time` (what `capture` does, off the lock)."""
+        frames: list[TactileFrame] = []
+        with self._model_lock:
+            for finger, model in self.sensors.models.items():
+                frames.extend(model.poll(sim_time, loads[finger]))
+        return frames
 
     def _send_loop(self) -> None:
         while not self._closed.is_set():
             item = self._queue.get()
             if item is None:
                 return
-            self._send(item[0])
+            payload, stamp = item
+            if isinstance(payload, tuple):
+                frames = self._synthesise(*payload)
+                self._note_captures(frames, stamp)
+            else:
+                frames = [payload]
+            for frame in frames:
+                self._send(frame)
 
     def _send(self, frame: TactileFrame) -> None:
         channel = self._channels.get(frame.sn)
@@ -286,7 +319,7 @@ class Tac3DSenders:
         model = getattr(self.sensors, "models", {}).get(finger)
         if model is None:
             return
-        with self.rt.lock:
+        with self._model_lock:
             if hasattr(model, "reset_bias"):
                 model.reset_bias()
             elif hasattr(model, "_bias"):  # Tac3DModel keeps its drawn bias here (no public reset yet)

@@ -345,3 +345,21 @@ def test_garbage_and_disconnects_do_not_kill_the_bus(bus):
         device.write(0.0, JointCommand(0.0, device.joint_names, np.zeros(16)))
     finally:
         device.close()
+
+
+def test_bus_answers_while_the_world_lock_is_held(sim, bus, hand):
+    """The bus thread never takes the physics lock: a sync read is answered while another thread holds it for
+    far longer than both attempts' timeouts (the Tac3D capture and the truth log run under that lock)."""
+    hand.configure()
+    hand.activate()
+    drive(hand, TARGET, 0.2)
+    timeouts_before = hand.stats["timeouts"]
+    reads_before = hand.stats["sync_reads"]
+    with sim.lock:  # the physics thread is parked; the last per-step copy of the joints answers
+        held_since = time.monotonic()
+        while time.monotonic() - held_since < 3 * hand.config.rx_timeout_s:  # longer than both attempts
+            time.sleep(0.01)  # older than max_state_age_s: every read is a sync read on the bus
+            state = hand.read(0.0)
+    assert hand.stats["sync_reads"] - reads_before >= 5
+    assert hand.stats["timeouts"] == timeouts_before
+    np.testing.assert_allclose(state.position, world_q(sim, hand.joint_names), atol=2 * RAD_PER_TICK)

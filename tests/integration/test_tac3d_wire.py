@@ -578,3 +578,36 @@ def test_benchmark_runs() -> None:
     assert result["sensors"] == 4 and result["faults"] == []
     assert 0.7 * 120 <= result["frames_per_s"] <= 1.1 * 120
     assert 0 < result["latency_p50_ms"] <= result["latency_p99_ms"] < 100
+
+
+@pytest.mark.slow
+def test_frames_are_synthesised_off_the_physics_thread(leap_world_factory) -> None:
+    """With `SimTac3DArray` only the pad loads are taken under the world lock; the 400-marker frames are made on
+    the sender thread (else the Dynamixel bus and the RTDE tick wait for them), and still arrive complete."""
+    from sim_backends.realtime import RealtimeWorld
+    from sim_backends.tac3d_sim import SimTac3DArray
+
+    world = leap_world_factory("cylinder")
+    sensors = SimTac3DArray(world)
+    synthesised_on: set[str] = set()
+    for model in sensors.models.values():
+
+        def poll(time, loads=(), _poll=model.poll):
+            synthesised_on.add(threading.current_thread().name)
+            return _poll(time, loads)
+
+        model.poll = poll
+    receiver = make_receiver(serials=tuple(m.sn for m in sensors.mounts.values()))
+    rt = RealtimeWorld(world)
+    senders = Tac3DSenders(rt, sensors, target=receiver.address)
+    try:
+        rt.start()
+        receiver.wait_ready(2.0)
+        receiver.check()
+        frames = receiver.drain()
+    finally:
+        rt.stop()
+        senders.close()
+        receiver.close()
+    assert synthesised_on == {"tac3d-sim-sender"}
+    assert frames and all(f.forces.shape == (400, 3) for f in frames)
