@@ -1,8 +1,10 @@
 """Allegro Hand v4 firmware emulator on a python-can bus (normally the in-process `virtual` interface).
 
 Why: the Allegro driver's CAN traffic (SYSTEM_ON/OFF, SET_PERIOD, SET_TORQUE, RTR requests) needs a hand at
-the other end in tests and dry runs; these machines have no SocketCAN, so the driver and this firmware meet on
-a python-can `virtual` channel inside one process.
+the other end in tests and dry runs. These machines have no SocketCAN (creating a `vcan` needs root), so the
+driver and this firmware meet on a python-can `virtual` channel inside one process, or, between processes
+(`coorgrasp sim serve --hand allegro`), on python-can's `udp_multicast` interface: any python-can interface
+works (`interface`, `channel`, `bus_options` go to `can.Bus`); see `tools.sim_serve` for that transport.
 
 Plant, two backends. torque = clip(PWM, ±1200) / 1200 [N·m] (the v4 scaling, capped at the PWM limit) in both.
 - Default (no `world`): a per-joint first-order actuator model, not MuJoCo: joint speed = torque / `damping`
@@ -37,8 +39,8 @@ from __future__ import annotations
 import contextlib
 import threading
 import time as wall
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,6 +50,11 @@ if TYPE_CHECKING:
     from sim_backends.realtime import RealtimeWorld
 
 FAULTS = ("allegro-drop", "allegro-corrupt")
+_OWN_REPLIES = frozenset(
+    {ac.Command.HAND_INFO, ac.Command.SERIAL, ac.Command.IMU}
+    | {ac.Command.FINGER_POSE + f for f in range(len(ac.FINGERS))}
+    | {ac.Command.TEMPERATURE + f for f in range(len(ac.FINGERS))}
+)
 # Menagerie wonik_allegro right hand: joint ranges [rad] per finger joint 0…3 (index/middle/ring share them).
 _FINGER_RANGE = ((-0.47, 0.47), (-0.196, 1.61), (-0.174, 1.709), (-0.227, 1.618))
 _THUMB_RANGE = ((0.263, 1.396), (-0.105, 1.163), (-0.189, 1.644), (-0.162, 1.719))
@@ -70,6 +77,7 @@ class AllegroFirmware:
         torque_timeout_s: float = 0.2,
         serial: str = "SAH040X1",
         world: RealtimeWorld | None = None,
+        bus_options: Mapping[str, Any] | None = None,
     ) -> None:
         import can
 
@@ -95,10 +103,10 @@ class AllegroFirmware:
         self.pose_period_s = 0.0
         self._last_torque = 0.0
         self._faults: set[str] = set()
-        self.stats = {"received": 0, "sent": 0, "bad_frames": 0, "torque_frames": 0, "silenced": 0}
+        self.stats = {"received": 0, "sent": 0, "bad_frames": 0, "torque_frames": 0, "silenced": 0, "own_frames": 0}
         if world is not None:
             self._attach(world, None if initial is None else self.q)
-        self._bus = can.Bus(interface=interface, channel=channel)
+        self._bus = can.Bus(interface=interface, channel=channel, **dict(bus_options or {}))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="allegro-firmware", daemon=True)
         self._thread.start()
@@ -260,6 +268,10 @@ class AllegroFirmware:
                 self.pose_period_s = pose_ms / 1000.0
             elif command == ac.Command.CONFIG:
                 pass
+            elif command in _OWN_REPLIES:
+                # What this firmware itself sends: a transport that loops frames back to their sender (python-can's
+                # udp_multicast between processes) delivers them here too; a real CAN controller does not.
+                self.stats["own_frames"] += 1
             else:
                 self.stats["bad_frames"] += 1
         except ac.AllegroCodecError:

@@ -117,6 +117,7 @@ def cmd_wire_dryrun(args: argparse.Namespace) -> int:
             fault=fault,
             log=args.log,
             seed=args.seed,
+            realtime_priority=args.realtime_priority,
         )
     except (ConfigError, ValueError) as exc:
         print(f"coorgrasp dryrun --wire: error: {exc}", file=sys.stderr)
@@ -182,6 +183,7 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
         truth_log=args.truth_log,
         seed=args.seed,
         fixed_object=args.fixed_object,
+        realtime_priority=args.realtime_priority,
     )
     try:
         return serve(options)
@@ -266,7 +268,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif which == "wire":
         from tools import bench_wire
 
-        bench_wire.run(json_output=args.json, duration_s=args.duration, rate_hz=args.rate)
+        bench_wire.run(
+            json_output=args.json,
+            duration_s=args.duration,
+            rate_hz=args.rate,
+            runs=args.runs,
+            realtime_priority=args.realtime_priority,
+        )
     elif which == "tactile-noise":
         from tools import bench_noise
 
@@ -322,6 +330,13 @@ def build_parser() -> argparse.ArgumentParser:
     dry.add_argument(
         "--fault", default=None, metavar="NAME@SECONDS", help="with --wire: inject a fault, e.g. rtde-drop@2"
     )
+    dry.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=10,
+        metavar="N",
+        help="with --wire: SCHED_FIFO priority of both processes where permitted, 0 = normal (default: %(default)s)",
+    )
     dry.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
     dry.set_defaults(func=cmd_dryrun)
 
@@ -349,7 +364,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("sim", help="simulated hardware")
     sim_sub = sim.add_subparsers(dest="sim_command", required=True)
     serve = sim_sub.add_parser("serve", help="serve the simulated robot over RTDE, Dynamixel (pty) and Tac3D UDP")
-    serve.add_argument("--hand", default="leap")
+    serve.add_argument(
+        "--hand",
+        default="leap",
+        help="leap: UR5e + LEAP (RTDE, Dynamixel pty, Tac3D); allegro: floating base (CAN over udp_multicast, Tac3D)",
+    )
     serve.add_argument("--object", default="box")
     serve.add_argument("--plan", type=Path, default=None, help="start at this plan's pre-grasp (default: built-in)")
     serve.add_argument("--offset", type=_offset, default=(0.0, 0.0), metavar="DX,DY")
@@ -362,6 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--truth-log", type=Path, default=None, help="write ground truth (object, contacts) here")
     serve.add_argument("--seed", type=int, default=0)
     serve.add_argument("--fixed-object", action="store_true", help="hold the object in place (calibration fixture)")
+    serve.add_argument(
+        "--realtime-priority", type=int, default=0, metavar="N", help="SCHED_FIFO priority where permitted (0: normal)"
+    )
     serve.set_defaults(func=cmd_sim_serve)
 
     bench = sub.add_parser("bench", help="benchmarks and evaluation studies")
@@ -390,6 +412,10 @@ def build_parser() -> argparse.ArgumentParser:
     wire.add_argument("--duration", type=float, default=3.0, help="seconds per measurement (default: %(default)s)")
     wire.add_argument(
         "--rate", type=float, default=100.0, help="MPC rate of the dryrun --wire part (default: %(default)s)"
+    )
+    wire.add_argument("--runs", type=int, default=1, help="dryrun --wire runs to count deadlines over (default: 1)")
+    wire.add_argument(
+        "--realtime-priority", type=int, default=None, metavar="N", help="SCHED_FIFO where permitted, 0 = normal"
     )
     wire.add_argument("--json", action="store_true")
     wire.set_defaults(func=cmd_bench)

@@ -3,7 +3,8 @@
 Each section maps onto one driver's or the controller's frozen config dataclass by field name, so
 the dataclasses stay the single source of defaults and validation:
 
-    [robot]       hand, method, control_rate_hz, servo_rate_hz, max_duration_s, log_dir
+    [robot]       hand, method, control_rate_hz, servo_rate_hz, max_duration_s, log_dir,
+                  realtime_priority (0 = normal scheduling, 1–99 = SCHED_FIFO), gc_freeze
     [controller]  MpcConfig fields (final_force, mu, object_stiffness, …) and hand_kp
     [ur]          UrArmConfig fields (host, rtde_port, frequency, …)
     [leap]        LeapHandConfig fields (port, baudrate, current limits, …)
@@ -46,6 +47,10 @@ class RobotSection:
     max_duration_s: float = 30.0
     lift_height: float = 0.10
     log_dir: str = "runs"
+    realtime_priority: int = 0
+    """SCHED_FIFO priority of the deploy process (0 = normal scheduling); see `tools.rt_process`."""
+    gc_freeze: bool = True
+    """Collect and freeze the garbage collector's generations before the control loop starts."""
 
     def __post_init__(self) -> None:
         if self.hand != "leap":
@@ -60,6 +65,11 @@ class RobotSection:
             raise ValueError("control_rate_hz must not exceed servo_rate_hz")
         if not 0 <= self.lift_height <= 0.3:
             raise ValueError(f"lift_height: expected 0…0.3 m, got {self.lift_height!r}")
+        priority = self.realtime_priority
+        if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
+            raise ValueError(f"realtime_priority: expected an integer 0…99 (0 = normal scheduling), got {priority!r}")
+        if not isinstance(self.gc_freeze, bool):
+            raise ValueError(f"gc_freeze: expected true or false, got {self.gc_freeze!r}")
 
 
 @dataclass(frozen=True)

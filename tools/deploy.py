@@ -32,6 +32,7 @@ from drivers.ur.arm import UrArm
 from sim_backends.models import ARM_JOINTS, HAND_PREFIX, HANDS, joint_names, robot_model
 from tactile.filtering import FilterConfig
 from tactile.pipeline import PipelineConfig, TactilePipeline
+from tools import rt_process
 from tools.config import ConfigError, DeployConfig, load_config
 from tools.controllers import build_controller
 from tools.mcap_log import McapRecorder
@@ -250,7 +251,11 @@ def run_deploy(
     )  # fmt: skip
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        outcome = loop.run(on_configured, on_activated)
+        # Entered after setup (what is frozen is never walked by a collection again) and before the devices
+        # start their threads (they inherit the priority); see tools.rt_process for the measurements.
+        with rt_process.realtime(cfg.robot.gc_freeze, cfg.robot.realtime_priority) as process:
+            recorder.record("/run/process", clock.now(), process)
+            outcome = loop.run(on_configured, on_activated)
     finally:
         signal.signal(signal.SIGTERM, previous)
         counters = device_counters(stack)
@@ -274,6 +279,7 @@ def run_deploy(
         },
         "rate_hz": cfg.robot.control_rate_hz,
         "device_counters": counters,
+        "process": process,
         "log": str(log_path),
     }
 

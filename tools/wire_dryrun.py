@@ -26,6 +26,9 @@ from tools.run_metrics import LogError, metrics_from_logs
 from tools.sim_serve import FAULTS, control_request
 
 SERVE_TIMEOUT_S = 60.0
+DEFAULT_PRIORITY = 10
+"""SCHED_FIFO priority of both processes of a wire dry run when permitted (see `tools.rt_process`): a dry
+run stands in for a robot PC and its controllers, which run their loops at real-time priority."""
 
 
 class WireError(RuntimeError):
@@ -52,7 +55,12 @@ def free_udp_port() -> int:
 
 
 def wire_config(
-    endpoints: dict[str, Any], method: str, rate_hz: float, lift_height: float, tac3d_stale_after: float = 0.1
+    endpoints: dict[str, Any],
+    method: str,
+    rate_hz: float,
+    lift_height: float,
+    tac3d_stale_after: float = 0.1,
+    realtime_priority: int = 0,
 ) -> str:
     """TOML for `deploy` against the emulators (sim values of μ̂, K_o and the LEAP's kp)."""
     rtde_host, rtde_port = endpoints["rtde"].rsplit(":", 1)
@@ -65,6 +73,7 @@ def wire_config(
         f"control_rate_hz = {rate_hz}",
         "servo_rate_hz = 125.0",
         f"lift_height = {lift_height}",
+        f"realtime_priority = {realtime_priority}",
         "",
         "[controller]",
         "mu = 0.3",
@@ -83,6 +92,10 @@ def wire_config(
         "[leap]",
         f'port = "{endpoints["dxl"]}"',
         "set_latency_timer = false",
+        # 2 attempts × 40 ms (default 2 × 20 ms; still ≤ 90 ms, so a dead bus is seen within 100 ms): this
+        # machine is a VM that its host pauses for 13–53 ms now and then, which a 20 ms attempt and its retry
+        # do not always ride out. A real LEAP on its own PC keeps the default.
+        "rx_timeout_s = 0.04",
         # The in-process simulation (like the paper's) has no motor current cap; raise the LEAP's
         # default 350 mA (≈ 0.18 N·m per joint) so the emulated bus does not bind either and both
         # runs see the same physics. On a real LEAP the cap stays a deployment decision.
@@ -117,7 +130,15 @@ def run_wire_dryrun(
     fault: tuple[str, float] | None = None,
     log: Path | None = None,
     seed: int = 0,
+    realtime_priority: int = DEFAULT_PRIORITY,
 ) -> dict[str, Any]:
+    """Start `sim serve`, deploy against it, and combine both logs into the run's metrics.
+
+    `realtime_priority`: SCHED_FIFO priority of both processes (0 = normal scheduling); where it is not
+    permitted each process runs normally and `result["process"]` / `result["server_process"]` say so.
+    """
+    if not 0 <= realtime_priority <= 99:
+        raise ValueError(f"--realtime-priority {realtime_priority}: expected 0…99 (0 = normal scheduling)")
     plan_path = plan or Path(str(resources.files("tools") / "data" / f"plan_leap_{object_name}.json"))
     with tempfile.TemporaryDirectory(prefix="coorgrasp-wire-") as tmp:
         tmpdir = Path(tmp)
@@ -126,13 +147,13 @@ def run_wire_dryrun(
             sys.executable, "-m", "tools.cli", "sim", "serve", "--object", object_name, "--plan", str(plan_path),
             "--offset", f"{offset[0]},{offset[1]}", "--rtde-port", "0", "--secondary-port", "0",
             "--tac3d-port", str(free_udp_port()), "--control-port", "0", "--truth-log", str(truth),
-            "--seed", str(seed),
+            "--seed", str(seed), "--realtime-priority", str(realtime_priority),
         ]  # fmt: skip
         server = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             endpoints = _read_endpoints(server)
             config = tmpdir / "robot.toml"
-            config.write_text(wire_config(endpoints, method, rate_hz, lift_height))
+            config.write_text(wire_config(endpoints, method, rate_hz, lift_height, realtime_priority=realtime_priority))
             injected: dict[str, Any] = {}
 
             def start_fault_timer() -> None:
@@ -150,6 +171,7 @@ def run_wire_dryrun(
             started = wall.perf_counter()
             result = run_deploy(config, plan_path, yes=True, log=log, on_start=start_fault_timer)
             result["wall_time_s"] = wall.perf_counter() - started
+            result["server_process"] = endpoints.get("process")
             if fault is not None:
                 result["injected"] = {"fault": fault[0], "at_s": fault[1], **injected}
         finally:

@@ -27,6 +27,7 @@ import math
 import threading
 import time as wall
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -46,11 +47,17 @@ DEFAULT_UPPER = tuple(r[1] for r in _FINGER * 3 + _THUMB)
 
 @dataclass(frozen=True)
 class AllegroHandConfig:
-    """CAN channel and PD settings; validated at construction."""
+    """CAN channel and PD settings; validated at construction.
+
+    `interface`/`channel`/`bitrate` go to `can.Bus`, as do `bus_options` (interface-specific keywords, e.g.
+    `{"port": 43113, "hop_limit": 0}` for python-can's `udp_multicast`, the transport `sim serve --hand
+    allegro` offers); given as a mapping, kept as sorted (name, value) pairs so the config stays immutable.
+    """
 
     interface: str = "socketcan"
     channel: str = "can0"
     bitrate: int = 1_000_000
+    bus_options: Any = ()
     device_id: int = 0
     joint_names: tuple[str, ...] = DEFAULT_JOINT_NAMES
     lower: tuple[float, ...] = DEFAULT_LOWER
@@ -72,6 +79,11 @@ class AllegroHandConfig:
 
         if not self.interface or not isinstance(self.channel, str | int):
             raise bad("interface/channel", "need a python-can interface name and a channel")
+        options = dict(self.bus_options)
+        reserved = sorted({"interface", "channel", "bitrate"} & set(options))
+        if reserved or not all(isinstance(k, str) and k.isidentifier() for k in options):
+            raise bad("bus_options", f"needs keyword names other than interface/channel/bitrate, got {sorted(options)}")
+        object.__setattr__(self, "bus_options", tuple(sorted(options.items())))
         if self.bitrate <= 0:
             raise bad("bitrate", "must be positive")
         if not 0 <= self.device_id <= ac.MAX_DEVICE_ID:
@@ -145,7 +157,9 @@ class AllegroHand:
 
         cfg = self.config
         try:
-            self._bus = can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
+            self._bus = can.Bus(
+                interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate, **dict(cfg.bus_options)
+            )
         except Exception as exc:  # python-can raises CanError, OSError, ImportError by backend
             raise DeviceFault(self.name, f"cannot open CAN {cfg.interface}:{cfg.channel}: {exc}") from exc
         self._stop.clear()

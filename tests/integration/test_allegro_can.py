@@ -226,3 +226,115 @@ def test_config_validation():
         AllegroHandConfig(torque_limit=2.0)
     with pytest.raises(ValueError, match="kp"):
         AllegroHandConfig(kp=(1.0,) * 3)
+
+
+# --- `sim serve --hand allegro`: the firmware in another process, CAN over python-can's udp_multicast -------------
+
+
+def test_sim_serve_offers_no_cross_process_can_without_msgpack(monkeypatch):
+    import sys
+
+    from tools.sim_serve import ServeError, can_transport
+
+    monkeypatch.setitem(sys.modules, "msgpack", None)  # `import msgpack` raises ImportError
+    with pytest.raises(ServeError, match=r"'virtual' bus is in-process only.*vcan\) needs root.*pip install msgpack"):
+        can_transport()
+
+
+def test_sim_serve_refuses_hands_without_emulators():
+    from tools.sim_serve import ServeError, ServeOptions, SimServer
+
+    with pytest.raises(ServeError, match=r"--hand 'shadow': no wire-level emulators .*known: leap, allegro"):
+        SimServer(ServeOptions(hand="shadow"))
+
+
+@pytest.fixture
+def allegro_server():
+    """`coorgrasp sim serve --hand allegro` in a child process; yields its endpoint line."""
+    pytest.importorskip("msgpack")
+    import json
+    import subprocess
+    import sys
+
+    from tools.sim_serve import control_request
+    from tools.wire_dryrun import free_udp_port
+
+    command = [sys.executable, "-m", "tools.cli", "sim", "serve", "--hand", "allegro", "--control-port", "0",
+               "--tac3d-port", str(free_udp_port())]  # fmt: skip
+    server = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = server.stdout.readline()
+        assert line.startswith("{"), server.stderr.read() if server.poll() is not None else line
+        endpoints = json.loads(line)
+        yield endpoints
+        control_request(endpoints["control"], {"stop": True})
+        assert server.wait(timeout=10) == 0
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+
+
+def _served_hand(endpoints) -> AllegroHand:
+    can_endpoint = endpoints["can"]
+    return AllegroHand(
+        AllegroHandConfig(
+            interface=can_endpoint["interface"], channel=can_endpoint["channel"], bus_options=can_endpoint["options"]
+        )
+    )
+
+
+@pytest.mark.slow
+def test_sim_serve_allegro_over_udp_multicast(allegro_server):
+    from tools.sim_serve import control_request
+
+    endpoints = allegro_server
+    assert endpoints["hand"] == "allegro" and "rtde" not in endpoints and "dxl" not in endpoints
+    can_endpoint = endpoints["can"]
+    assert can_endpoint["interface"] == "udp_multicast" and can_endpoint["options"]["hop_limit"] == 0
+    assert len(endpoints["tac3d"]["serials"]) == 4
+
+    hand = _served_hand(endpoints)
+    try:
+        hand.configure()
+        assert hand.hand_info is not None and hand.hand_info.hardware_version == 4
+        hand.activate()
+        start = hand.read(0.0).position
+        target = np.clip(start + 0.3, DEFAULT_LOWER, DEFAULT_UPPER)
+        deadline = time.monotonic() + 4.0
+        while time.monotonic() < deadline:
+            hand.write(0.0, JointCommand(0.0, hand.joint_names, target))
+            if np.max(np.abs(hand.read(0.0).position - target)) < MUJOCO_TOLERANCE:
+                break
+            time.sleep(0.02)
+        np.testing.assert_allclose(hand.read(0.0).position, target, atol=MUJOCO_TOLERANCE)
+
+        # One malformed FINGER_POSE frame from the other process is a fault that names the frame.
+        control_request(endpoints["control"], {"inject": "allegro-corrupt"})
+        with pytest.raises(DeviceFault, match="malformed FINGER_POSE"):
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                hand.read(0.0)
+                time.sleep(0.005)
+    finally:
+        hand.close()
+
+    # A firmware that falls silent is seen by a fresh driver within the 100 ms bound.
+    hand = _served_hand(endpoints)
+    try:
+        hand.configure()
+        hand.activate()
+        reply = control_request(endpoints["control"], {"inject": "allegro-drop"})
+        assert reply["ok"]
+        silenced = time.monotonic()
+        with pytest.raises(DeviceFault, match="no FINGER_POSE"):
+            while time.monotonic() - silenced < 2.0:
+                hand.read(0.0)
+                time.sleep(0.002)
+        # The last pose frame left at most one 3 ms period before the fault was injected; a loaded machine
+        # (this is a two-process test) may add some scheduling delay on top of the 90 ms timeout.
+        assert time.monotonic() - silenced <= 0.100 + 0.050
+        reply = control_request(endpoints["control"], {"inject": "dxl-drop"})  # not this robot's
+        assert not reply["ok"] and "unknown fault 'dxl-drop' for the allegro hand" in reply["error"]
+    finally:
+        hand.close()
