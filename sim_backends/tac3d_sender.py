@@ -8,12 +8,15 @@ the sensor index and the simulated capture time as the head timestamp (the senso
 
 Captures run on the physics thread (`rt.every(1 / frame_rate, ...)`, so each frame sees the contacts of
 its instant under the world lock). With `send_from="thread"` (default) and sensors that expose their pad
-loads (`SimTac3DArray.loads()` and `models`), only the loads are taken there (≈ 0.05 ms); synthesising the
-400-marker frames (`Tac3DModel.poll`, 0.5–2 ms for four pads), encoding and sending happen on the sender
-thread. Why: the whole capture used to hold the world lock for 1–5 ms every 33 ms, and the Dynamixel bus
-and the RTDE controller tick, which take the same lock, answered that much later. Other sensors (test
-stand-ins with only `capture`/`drain`) are captured whole under the lock; with `"physics"` frames are also
-encoded and sent right there on the physics thread. See `tools/bench_tac3d.py` for the latency of each.
+loads (`SimTac3DArray.loads()` and `models`), only the loads are taken there (p99 0.2–0.5 ms on a loaded
+machine); synthesising the 400-marker frames (`Tac3DModel.poll`, 0.5–2 ms for four pads), encoding and
+sending happen on the sender thread. Why: the whole capture used to hold the world lock for 1–6 ms every
+33 ms (p99 3–6 ms under load), and the Dynamixel bus and the RTDE controller tick, which take the same
+lock, answered that much later. `capture_time` is stamped when the loads are taken, so `bench_tac3d`'s
+capture → receiver latency now includes the synthesis it used to leave out (p50 ≈ 3 ms before, 4–6 ms
+after, measured from that earlier instant). Other sensors (test stand-ins with only `capture`/`drain`)
+are captured whole under the lock; with `"physics"` frames are also encoded and sent right there on the
+physics thread. See `tools/bench_tac3d.py` for the latency of each.
 
 Commands arriving on a sensor's socket: `$C` resets that sensor's force bias (the simulated drift; the
 real sensor takes its current state as zero, so zero an unloaded pad), `$Q` stops that sensor's sending

@@ -6,29 +6,29 @@ caller records in its log, so a timing figure can be read together with the sett
 thread, `gc.unfreeze()`), for a process that goes on after the time-critical part (tests, `dryrun --wire`):
 
 - **GC freeze.** `gc.collect()` then `gc.freeze()`: everything allocated during setup (MuJoCo models,
-  kinematics, driver objects, ~95 000 objects in the deploy process) moves to the permanent generation, so a
-  later full collection only walks what was allocated since. Why, measured on `dryrun --wire --rate 100`:
-  without it a gen-2 collection paused the deploy process for 26–43 ms in the middle of the loop (4–11 late
-  cycles in a row at 100 Hz) and the emulator process for up to 68 ms, long enough for the LEAP driver's two
-  20 ms sync-read attempts to time out (a "bus not answering" fault). Call it once setup is done and before
-  the time-critical part; it holds the GIL for the one collection (13–45 ms here), so not while another
-  thread's watchdog is running against a deadline.
+  kinematics, driver objects, ~95 000 objects in the deploy process, ~53 000 in `sim serve`) moves to the
+  permanent generation, so a later full collection only walks what was allocated since. Why, measured on
+  `dryrun --wire --rate 100`: without it a gen-2 collection paused the deploy process for 35–39 ms in the
+  middle of the loop (5–11 late cycles in a row at 100 Hz, the loop catching up), and the emulator process
+  for 68 ms, long enough for the LEAP driver's two 20 ms sync-read attempts to time out (a "bus not
+  answering" fault). Call it once setup is done and before the time-critical part: the one collection holds
+  the GIL for 12–53 ms here, so not while another thread's watchdog runs against a deadline.
 - **SCHED_FIFO priority** (1–99) for every thread the process has now (Linux thread ids from
   /proc/self/task), inherited by threads started later. All threads, because a reader thread left at normal
-  priority would hold the GIL while preempted (a priority inversion). Why, measured under full load from
-  other jobs (load average 2–4 on 2 cores): the deploy loop's thread waited up to 5–10 ms per cycle on the
-  run queue; with FIFO 10 in both processes the run-queue wait p99 fell from 2.5–6.7 ms to 0.9–1.5 ms and
-  the Dynamixel sync-read p99 from 4–5 ms to 2.4–3.4 ms. Needs CAP_SYS_NICE or an RLIMIT_RTPRIO
+  priority would hold the GIL while preempted (a priority inversion). Why, measured with other jobs loading
+  both cores (load average 2–4 on 2 cores): the deploy loop's thread waited on the run queue for up to
+  4–10 ms in a cycle (p99 2.5–6.7 ms); with FIFO 10 in both processes that p99 fell to 0.9–1.5 ms and the
+  Dynamixel sync-read p99 from 3.3–5.0 ms to 2.4–3.4 ms. Needs CAP_SYS_NICE or an RLIMIT_RTPRIO
   (`ulimit -r`, limits.conf); when not permitted the process keeps normal scheduling and the report says
   so, never fatal. The kernel's RT throttling (`sched_rt_runtime_us`, 95 % by default) still leaves other
   processes CPU time if a FIFO thread ever spins.
 
 Not done, because the measurements did not support it: a shorter GIL switch interval (0.5 ms instead of
-5 ms made no measurable difference to the sync-read latency or the loop's wake-up lateness) and CPU
-pinning (on a 2-core machine shared with other jobs it only takes away the scheduler's choice).
-Not fixable from inside the machine: this VM is paused by its host now and then (a FIFO-50 probe sleeping
-1 ms saw 13–53 ms gaps on both cores at once, one to three times a minute); each such pause costs the
-100 Hz loop 2–4 deadlines.
+5 ms: sync-read p99 2.4–3.4 ms with it, 2.4–2.8 ms without; RTDE receive p99 0.7–1.0 ms with it, 0.4–0.7 ms
+without). Not tried: CPU pinning (with two cores shared with other jobs there is no core to set aside).
+Not fixable from inside the machine: this VM is paused by its host now and then (a FIFO-50 probe
+sleeping 1 ms saw 13–23 ms gaps on both cores at once, 1–9 times a minute; the emulator's own threads saw
+gaps up to 53 ms); each such pause costs the 100 Hz loop 2–4 deadlines.
 """
 
 from __future__ import annotations
