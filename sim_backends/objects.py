@@ -243,6 +243,14 @@ def generate_objects(n: int = 400, seed: int = 0, *, mass: float = 0.1, friction
     return [_generate_one(i, seed, mass, friction) for i in range(n)]
 
 
+def generated_object(index: int, seed: int = 0, *, mass: float = 0.1, friction: float = 0.5) -> ObjectSpec:
+    """Object `index` of `generate_objects(n, seed)` for any n > `index`, without making the others
+    (a worker process that plans one object needs only its own)."""
+    if index < 0:
+        raise ValueError(f"index must be ≥ 0, got {index}")
+    return _generate_one(index, seed, mass, friction)
+
+
 # ---------------------------------------------------------------------------------------------
 # User meshes
 

@@ -5,38 +5,54 @@ and any number of fingers (2–5: the thumb opposite 1–4 other fingers):
 
 - **Template.** With the palm above the object facing down at a yaw ψ, u = (cos ψ, sin ψ, 0) is the
   direction the straight fingers point and v the lateral one. The non-thumb fingers go on the +u
-  side at their natural lateral spacing (measured from the flat hand), the thumb on the −u side at
-  the centre, all at one height (a fraction of the object's half height above its centre).
+  side at their natural lateral spacing (measured from the flat hand; drawn together, down to a
+  finger's width, when a pad would miss an object narrower than they span), the thumb on the −u
+  side at the centre, all at one height. Heights are tried at the object's centre first (where a vertical pad
+  is tangent to a round object and its normal is horizontal), then above, below, and near the top
+  (which is what reaches into a tall object from above). `finger_counts` lists the template sizes
+  a hand has (2 … 4 on the LEAP and Allegro, 2 … 5 on the Shadow).
 - **Surface points from ray casts.** Each pad is a vertical plane facing the object along ∓u (a
   flat pad cannot follow a curved surface, see the planning module's doc); a grid of rays over the
   pad's area is cast with `mujoco.mj_ray` against the object geoms (any kind, meshes included), and
-  the first hit fixes where the plane touches. The surface normal of that hit rejects touches
-  that point too far up (squeezing there wedges the object down out of the grasp).
+  the first hit fixes where the plane touches. The surface normal of that hit must be within the
+  friction angle (× `max_slope`) of horizontal, up or down (`self_locking`): a face tilted up
+  wedges the object down out of the grip, one tilted down squirts it up past the pads.
+- **Grip forces** (`grip_forces`): every pad pushes along its inward surface normal, the fingers
+  with one force and the thumb with what balances them along u (thumb opposition: the squeeze does
+  not shove the object sideways), sized so that friction carries `lift_safety` × the object's weight
+  (at least `min_pad_force` per pad, at most the hand's `final_force` in all, else rejected).
 - **IK** (damped least squares, `planning.solve_ik`) over the 6 base joints and the used fingers'
-  joints, holding the yawed palm-down orientation and keeping the palm above the object. The
-  Shadow's coupled J1/J2 pairs are solved as the real joints they are; the tendon actuator drives
-  their sum, so the plan's per-joint targets are what the coupling tracks.
-- **Poses.** Grasp: pads `standoff` off the surface ("just in contact"). Squeeze: pads
-  `squeeze_depth` (1 cm) into it, hand joints only. Pre-grasp: pads backed off `retreat` along
-  their normals in the ×3 extrapolation the guiding path uses (`q_grasp + 3 (q_pre − q_grasp)`),
-  base unchanged; the fallback opens the used fingers towards the flat hand.
+  joints, holding the yawed palm-down orientation and keeping the palm above the object (or, if
+  the thumb cannot oppose that way, with the palm free up to `max_palm_tilt_deg`). The Shadow's
+  coupled J1/J2 pairs are solved as the real joints they are.
+- **Poses.** Grasp: pads `standoff` off the surface ("just in contact"). Squeeze (`squeeze_pose`):
+  from the pose with the pads on the surface, the joint offsets K⁻¹ Jᵀ f that make each position-
+  controlled finger press with its grip force at the hand's own joint stiffness K (the LEAP's kp 3,
+  the Allegro's 1, the Shadow's 0.4–1.5 and its tendons'), so a soft hand is not under-squeezed.
+  Pre-grasp: pads backed off `retreat` along their normals in the ×3 extrapolation the guiding
+  path uses (`q_grasp + 3 (q_pre − q_grasp)`), base unchanged; the fallback opens the used fingers
+  towards the flat hand.
 - **Checks** (as the planning module, with every object geom): the ×3 pre-grasp touches neither
   object nor table, the approach from it to the grasp sweeps no inner link through the object, and
-  the grasp pose penetrates little outside the pads.
+  the grasp pose penetrates little outside the pads and the pads themselves little.
+
+Whether a plan lifts the object is not decided here: `coorgrasp dataset build` runs every
+candidate open-loop in simulation and keeps only those that lift.
 
 Uncertainty (`perturbed_plan`): the plan is made for a perceived object scaled by a random factor
 in [0.9, 1.1] per axis about its base on the table (ray casts against the true geometry,
 transformed: exact for the scaled shape), with N(0, σ) noise on the used fingers' joints (the same
 offset on all three poses, a calibration-like error); then the ×3 pre-grasp is re-checked against
-the TRUE object. Grasp-pose penetration and the sweep are not checked for those plans (the true
-object differs from the belief; that is the point) beyond a loose bound.
+the TRUE object. Given a `base` plan, the same grasp (fingers, yaw, height) is re-planned on the
+view. Grasp-pose penetration and the sweep are not checked for those plans (the true object
+differs from the belief; that is the point) beyond a loose bound.
 """
 
 from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -214,6 +230,13 @@ def finger_layout(world: SimWorld) -> dict[str, float]:
     return {f: float(kin.pad(f)[0][1]) for f in world.hand.pads}
 
 
+def finger_counts(world: SimWorld) -> tuple[int, ...]:
+    """Every template size the hand has (thumb + 1 … all other fingers), in the default search order:
+    three fingers first (the most robust on small objects), then four, two, five."""
+    n_max = 1 + sum(f in world.hand.pads for f in FINGER_ORDER)
+    return tuple(n for n in (3, 4, 2, 5) if n <= n_max)
+
+
 def fingertip_template(world: SimWorld, n_fingers: int) -> dict[str, tuple[float, float]]:
     """The thumb (−u side, centred) opposite the first `n_fingers` − 1 other fingers (+u side, at
     their natural spacing, centred on the object): finger → (side, lateral [m])."""
@@ -228,47 +251,162 @@ def fingertip_template(world: SimWorld, n_fingers: int) -> dict[str, tuple[float
     return template
 
 
+def fit_template(
+    template: dict[str, tuple[float, float]], half_width: float, pad_half: float, min_spacing: float
+) -> dict[str, tuple[float, float]]:
+    """`template` with the fingers' lateral offsets drawn together so every pad lies on an object
+    `half_width` wide (half extent across the fingers, [m]), down to `min_spacing` between adjacent
+    fingers: four fingers at their natural spacing (≈ 7 cm across) miss a 5 cm ball otherwise. The
+    abduction joints take the fingers there; the self-collision check rejects what they cannot."""
+    lateral = {f: lat for f, (side, lat) in template.items() if side > 0}
+    spread = max((abs(v) for v in lateral.values()), default=0.0)
+    room = half_width - pad_half
+    if spread <= room or spread == 0.0:
+        return dict(template)
+    gaps = np.diff(sorted(lateral.values()))
+    floor = min_spacing / float(np.min(gaps)) if len(gaps) else 1.0
+    k = min(1.0, max(room / spread, floor))
+    return {f: (side, lat * k if side > 0 else lat) for f, (side, lat) in template.items()}
+
+
 # ---------------------------------------------------------------------------------------------
 # Synthesis
 
 
 @dataclass(frozen=True)
 class SynthesisOptions:
+    """Search and acceptance settings of `synthesize` (lengths in m, forces in N, angles in degrees).
+
+    `lift_safety`: friction must carry this multiple of the object's weight at the grip forces;
+    `min_pad_force` per pad and `max_grip_force` in all (None: the hand's `final_force`) bound
+    them. `max_slope`: a pad's surface may tilt from vertical by at most this fraction of the
+    friction coefficient (as a slope). `height_fractions`: pad heights above the centre, in object
+    half heights, in search order. `min_finger_spacing`: how close `fit_template` may draw adjacent
+    fingers. `max_pad_penetration`, `max_other_penetration`, `max_self_penetration`: grasp-pose
+    limits for the pads, the other hand links and hand self-contact.
+    """
+
     standoff: float = 0.002
-    squeeze_depth: float = 0.01
-    squeeze_kp_ref: float = 3.0
-    max_squeeze_depth: float = 0.04
+    lift_safety: float = 3.0
+    min_pad_force: float = 1.0
+    max_grip_force: float | None = None
     tolerance: float = 0.005
     yaws_deg: tuple[float, ...] = (0.0, 90.0, 45.0, -45.0, 30.0, -30.0)
-    height_fractions: tuple[float, ...] = (0.3, 0.0, 0.5)
+    height_fractions: tuple[float, ...] = (0.0, 0.3, -0.25, 0.5, 0.7, 0.8)
     palm_clearance: float = 0.03
     retreats: tuple[float, ...] = (0.03, 0.02)
     openings: tuple[float, ...] = (0.15, 0.25, 0.35)
-    max_touch_elevation: float = 0.3
+    max_slope: float = 0.6
+    max_pad_penetration: float = 0.003
     normal_weight: float = 0.01
     iterations: int = 400
     max_plans: int = 3
     max_other_penetration: float = 0.0015
     max_self_penetration: float = 0.004
     max_palm_tilt_deg: float = 45.0
+    min_finger_spacing: float = 0.021
 
 
-def squeeze_depths(world: SimWorld, fingers: Sequence[str], opt: SynthesisOptions) -> dict[str, float]:
-    """Squeeze depth per used finger, scaled so a position-controlled finger presses as hard as
-    `opt.squeeze_depth` does at the gain `opt.squeeze_kp_ref` (the LEAP's kp 3).
+GRAVITY = 9.81  # m/s²
 
-    The pad force at the squeeze is about kp × (joint error), the joint error about the depth the
-    pads are commanded past the (rigid) surface: at the Allegro's kp 1 or the Shadow's 0.4–1.5 the
-    nominal 1 cm gives a third of the LEAP's force or less, under the ~1 N of friction a 0.1 kg
-    object needs, and the hand lifts off without it. Capped at `opt.max_squeeze_depth`.
+
+def friction_coefficient(world: SimWorld) -> float:
+    """The object–pad friction coefficient the grip relies on: the smaller of the two geoms' sliding
+    friction (MuJoCo uses the larger; planning on the smaller keeps a margin)."""
+    geoms = [*world.object_geoms, *world.pad_geoms]
+    return float(min(world.model.geom_friction[g, 0] for g in geoms))
+
+
+def weight_carried(surface_normal: FloatArray, mu: float) -> float:
+    """Weight [N] a pad pressing 1 N along −`surface_normal` (outward, unit) can at most carry:
+    friction μ cos θ up minus the normal force's n_z pushing down (θ the normal's elevation)."""
+    nz = float(surface_normal[2])
+    return mu * float(np.sqrt(max(0.0, 1.0 - nz * nz))) - nz
+
+
+def self_locking(surface_normal: FloatArray, mu: float, max_slope: float) -> bool:
+    """Whether a squeeze on this surface stays put: its tilt from the vertical (up or down) within
+    `max_slope` × the friction angle's tangent μ. A face tilted up wedges the object down out of the
+    grip; one tilted down (a frustum wider at the top) squirts it up past the pads when lifted."""
+    nz = abs(float(surface_normal[2]))
+    return nz <= max_slope * mu * float(np.sqrt(max(0.0, 1.0 - nz * nz)))
+
+
+def grip_forces(
+    touches: Sequence[PadTarget], mass: float, mu: float, opt: SynthesisOptions, max_total: float
+) -> dict[str, float] | None:
+    """Normal force [N] per pad that lifts `mass` with `opt.lift_safety` margin.
+
+    Every pad pushes along its inward surface normal −n; the other fingers share one force f and
+    the thumb's balances theirs along the grasp axis u, so the squeeze does not push the object
+    sideways. A pad of normal elevation n_z can carry at most f (μ √(1 − n_z²) − n_z) of weight
+    (friction up, minus the push down of a contact above the equator): f is chosen so the sum is
+    `lift_safety` × m g, and at least `min_pad_force`. None when the pads cannot hold it at all
+    (normals too steep for μ) or need more than `max_total` in all.
     """
+    thumb = [t for t in touches if t.target.finger == "thumb"]
+    others = [t for t in touches if t.target.finger != "thumb"]
+    if len(thumb) != 1 or not others:
+        return None
+    u = -thumb[0].target.normal  # the thumb faces the object along +u
+    push_t = float(-thumb[0].surface_normal @ u)  # inward component of the thumb along +u
+    push_o = float(sum(t.surface_normal @ u for t in others))  # the fingers' inward along −u
+    if push_t < 0.2 or push_o < 0.2 * len(others):
+        return None
+    ratio = push_o / push_t  # thumb force per unit finger force
+    per_unit = sum(weight_carried(t.surface_normal, mu) for t in others)
+    per_unit += ratio * weight_carried(thumb[0].surface_normal, mu)
+    if per_unit <= 0.0:
+        return None
+    f = max(opt.lift_safety * mass * GRAVITY / per_unit, opt.min_pad_force, opt.min_pad_force / ratio)
+    forces = {t.target.finger: f for t in others}
+    forces["thumb"] = ratio * f
+    return forces if sum(forces.values()) <= max_total else None
+
+
+def squeeze_pose(
+    world: SimWorld, kin: FloatingKinematics, q_touch: FloatArray, forces: dict[str, FloatArray]
+) -> tuple[FloatArray, dict[str, float]]:
+    """The joint targets that press each pad with `forces` (world vectors [N]) from the touch pose.
+
+    A position-controlled finger blocked by the object at q pushes with J^T f = K (q_d − q): the
+    squeeze pose is q_touch + K⁻¹ J^T f (the paper's stiffness model, K from the MJCF gains). A
+    tendon-coupled pair (the Shadow's J2/J1) feels one tendon force F on both joints: F is fitted to
+    both torques and the tendon target is split over the pair. Joint limits clip the targets; the
+    second result is, per finger, how much of its torque the clipped targets keep (1 − the relative
+    torque error). It is reported, not used to reject: a joint at its limit stop still takes load
+    there, and on the Shadow rejecting low values lost more plans that lift than it saved.
+    """
+    kin.set(q_touch)
     joint_of = {n: i for i, n in enumerate(world.joint_names)}
-    out = {}
-    for f in fingers:
-        kp = float(np.mean([world.kp[joint_of[world.prefix + j]] for j in world.hand.fingers[f]]))
-        scale = max(1.0, opt.squeeze_kp_ref / max(kp, 1e-6))
-        out[f] = float(min(opt.squeeze_depth * scale, max(opt.squeeze_depth, opt.max_squeeze_depth)))
-    return out
+    tau = np.zeros(len(world.joint_names))
+    idx = {}
+    for finger, f in forces.items():
+        idx[finger] = np.array([joint_of[world.prefix + j] for j in world.hand.fingers[finger]])
+        tau[idx[finger]] += kin.pad(finger)[2][:, idx[finger]].T @ f
+    kp = np.where(world.kp > 0, world.kp, np.inf)
+    dq = tau / kp
+    groups = world.tendon_groups
+    for members in groups.values():
+        c = world.actuator_coef[members]
+        gain = world.kp[members[0]] / c[0] ** 2
+        tendon_force = float(c @ tau[members]) / float(c @ c)
+        dq[members] = c * (tendon_force / gain) / float(c @ c)
+    q = np.clip(q_touch + dq, world.lower, world.upper)
+
+    def torque(offset: FloatArray) -> FloatArray:
+        out = world.kp * offset
+        for members in groups.values():
+            c = world.actuator_coef[members]
+            out[members] = c * (world.kp[members[0]] / c[0] ** 2) * float(c @ offset[members])
+        return out
+
+    wanted, applied = torque(dq), torque(q - q_touch)
+    kept = {
+        f: 1.0 - float(np.linalg.norm(applied[i] - wanted[i]) / max(np.linalg.norm(wanted[i]), 1e-9))
+        for f, i in idx.items()
+    }
+    return q, kept
 
 
 def _palm_down(world: SimWorld, kin: FloatingKinematics) -> FloatArray:
@@ -305,23 +443,55 @@ def synthesize(
     obj: ObjectSpec,
     object_xy: tuple[float, float],
     rng: np.random.Generator | None = None,
-    n_fingers: int | Sequence[int] = (3, 2),
+    n_fingers: int | Sequence[int] | None = None,
+    template: dict[str, tuple[float, float]] | None = None,
+    options: SynthesisOptions | None = None,
+    **kwargs: Any,
+) -> list[GraspPlan]:
+    """Checked fingertip plans for `obj` standing upright at `object_xy`, least penetrating first.
+
+    The first `options.max_plans` plans of `iter_plans` (the search stops there), sorted by how
+    deep the fingertips and other links outside the pads touch the object at the grasp pose; an
+    empty list when none passes. The arguments are those of `iter_plans`.
+    """
+    opt = options or SynthesisOptions()
+    plans = itertools.islice(iter_plans(world, obj, object_xy, rng, n_fingers, template, opt, **kwargs), opt.max_plans)
+
+    def score(plan: GraspPlan) -> float:
+        depth = plan.metadata["penetration_m"]
+        return depth["object_tip"] + depth["object_other"] + depth["self"]
+
+    return sorted(plans, key=score)
+
+
+def iter_plans(
+    world: SimWorld,
+    obj: ObjectSpec,
+    object_xy: tuple[float, float],
+    rng: np.random.Generator | None = None,
+    n_fingers: int | Sequence[int] | None = None,
     template: dict[str, tuple[float, float]] | None = None,
     options: SynthesisOptions | None = None,
     *,
     scale: Sequence[float] = (1.0, 1.0, 1.0),
     check_grasp: bool = True,
+    yaws_deg: Sequence[float] | None = None,
+    height_fractions: Sequence[float] | None = None,
     stats: dict[str, Any] | None = None,
-) -> list[GraspPlan]:
-    """Checked fingertip plans for `obj` standing upright at `object_xy`, least penetrating first.
+) -> Iterator[GraspPlan]:
+    """Checked fingertip plans for `obj` standing upright at `object_xy`, in search order, lazily
+    (a caller that verifies each in simulation stops the search at the first that lifts).
 
-    `world` must be a floating-base `SimWorld` of `obj`. `n_fingers` (one count or several, tried in
-    order) picks `fingertip_template`; `template` (finger → (side, lateral)) overrides it. `rng`
-    shuffles the yaw candidates beyond the first (None: the fixed order). At most
-    `options.max_plans` plans are returned (the search stops there); an empty list when none passes.
-    `scale` plans for the object scaled per axis about its base (see `SurfaceCaster`); with
-    `check_grasp=False` the grasp-pose penetration and sweep checks are skipped (uncertain views).
-    `stats`, if given, receives counts of candidates and rejection reasons.
+    `world` must be a floating-base `SimWorld` of `obj` (checked at the first `next`). `n_fingers`
+    (one count or several, tried in order; None: `finger_counts`) picks `fingertip_template`, its
+    fingers drawn together when a pad would miss a small object (`fit_template`); `template`
+    (finger → (side, lateral)) overrides it as given. The search runs over templates, then palm yaws, then pad
+    heights, and yields at most one plan per (template, yaw). `rng` shuffles the yaw candidates
+    beyond the first (None: the fixed order). `yaws_deg` and `height_fractions` replace the
+    options' candidates (e.g. to re-plan one grasp on another view). `scale` plans for the object
+    scaled per axis about its base (see `SurfaceCaster`); with `check_grasp=False` the grasp-pose
+    penetration and sweep checks are skipped (uncertain views). `stats`, if given, receives counts
+    of candidates and rejection reasons.
     """
     if world.arm != "floating":
         raise SynthesisError(f"synthesis needs the floating base, got arm {world.arm!r}")
@@ -338,46 +508,62 @@ def synthesize(
     pad_half = {f: float(min(world.hand.pads[f].half_size)) for f in world.hand.pads}
     joint_of = {n: i for i, n in enumerate(world.joint_names)}
     scale_arr = np.asarray(scale, dtype=float)
-    _, hi = bounding_box(obj)
+    lo, hi = bounding_box(obj)
+    half_xy = scale_arr[:2] * (hi[:2] - lo[:2]) / 2
     half_h = scale_arr[2] * object_half_height(obj)
     top = caster.centre[2] + scale_arr[2] * hi[2]
-    templates = (
-        [template]
-        if template is not None
-        else [fingertip_template(world, n) for n in ([n_fingers] if isinstance(n_fingers, int) else n_fingers)]
-    )
-    yaws = list(opt.yaws_deg)
+    mu = friction_coefficient(world)
+    max_total = opt.max_grip_force if opt.max_grip_force is not None else world.hand.final_force
+    if template is not None:
+        templates = [template]
+    else:
+        counts = finger_counts(world) if n_fingers is None else n_fingers
+        templates = [fingertip_template(world, n) for n in ([counts] if isinstance(counts, int) else counts)]
+    yaws = list(opt.yaws_deg if yaws_deg is None else yaws_deg)
     if rng is not None and len(yaws) > 1:
         yaws = [yaws[0], *rng.permutation(yaws[1:]).tolist()]
-    found: list[tuple[float, GraspPlan]] = []
+    # Pad heights above the centre: the pads' lower edge at least 5 mm above the table, their upper
+    # edge 3 mm below the top (the high ones are what reaches a tall object from above); fractions
+    # that clamp to a height already listed are dropped.
+    pad_reach = max(pad_half.values())
+    heights: dict[float, float] = {}
+    for frac in opt.height_fractions if height_fractions is None else height_fractions:
+        h = float(np.clip(frac * half_h, -half_h + pad_reach + 0.005, max(half_h - pad_reach - 0.003, 0.0)))
+        heights.setdefault(round(h, 3), float(frac))
 
     def reject(reason: str) -> None:
         stats["rejected"][reason] = stats["rejected"].get(reason, 0) + 1
 
     done: set[tuple[int, float]] = set()  # (template, yaw) pairs with a plan: one height each
-    for (k, tmpl), yaw_deg, frac in itertools.product(enumerate(templates), yaws, opt.height_fractions):
-        if len(found) >= opt.max_plans:
-            break
+    for (k, base_tmpl), yaw_deg, (height, frac) in itertools.product(enumerate(templates), yaws, heights.items()):
         if (k, yaw_deg) in done:
             continue
         stats["candidates"] += 1
         yaw = float(np.deg2rad(yaw_deg))
-        fingers = list(tmpl)
-        hand_joints = np.array([joint_of[world.prefix + j] for f in fingers for j in world.hand.fingers[f]])
-        active = np.concatenate([np.arange(N_BASE), hand_joints])
-        # Keep the pads above the table: their lower edge at least 5 mm up.
-        height = max(frac * half_h, -half_h + max(pad_half.values()) + 0.005)
-        touches = []
-        for finger, (side, lateral) in tmpl.items():
-            touch = pad_touch(caster, finger, side, lateral, height, yaw, pad_half[finger])
-            if touch is None:
+        # The natural spacing first; drawn together (auto templates) when a pad misses the object,
+        # to the object's half extent across the fingers (along v) from its bounding box.
+        half_v = abs(np.sin(yaw)) * half_xy[0] + abs(np.cos(yaw)) * half_xy[1]
+        layouts = [base_tmpl]
+        if template is None:
+            layouts.append(fit_template(base_tmpl, half_v, max(pad_half.values()), opt.min_finger_spacing))
+        hits: list[PadTarget | None] = []
+        for tmpl in layouts:
+            hits = [pad_touch(caster, f, side, lat, height, yaw, pad_half[f]) for f, (side, lat) in tmpl.items()]
+            if all(t is not None for t in hits):
                 break
-            touches.append(touch)
+        touches = [t for t in hits if t is not None]
         if len(touches) < len(tmpl):
             reject("pad misses the object")
             continue
-        if max(t.surface_normal[2] for t in touches) > opt.max_touch_elevation:
-            reject("surface faces up at a pad")
+        fingers = list(tmpl)
+        hand_joints = np.array([joint_of[world.prefix + j] for f in fingers for j in world.hand.fingers[f]])
+        active = np.concatenate([np.arange(N_BASE), hand_joints])
+        if not all(self_locking(t.surface_normal, mu, opt.max_slope) for t in touches):
+            reject("surface too steep at a pad")
+            continue
+        forces = grip_forces(touches, obj.mass, mu, opt, max_total)
+        if forces is None:
+            reject("the pads cannot hold the object's weight")
             continue
         surface = [t.target for t in touches]
         targets = offset_targets(surface, opt.standoff)
@@ -415,20 +601,13 @@ def synthesize(
         if tilt > opt.max_palm_tilt_deg:
             reject("palm turned too far from palm-down")
             continue
-        depths = squeeze_depths(world, tmpl, opt)
-        q_squeeze, err_s = solve_ik(
-            kin,
-            q_grasp,
-            [ContactTarget(t.finger, t.point - depths[t.finger] * t.normal, t.normal) for t in surface],
-            hand_joints,
-            iterations=200,
-            normal_weight=opt.normal_weight,
-        )
-        # A deep squeeze target may lie beyond what the finger reaches (past the object's middle):
-        # only the extra depth beyond the nominal one is allowed to go unreached.
-        if err_s > 2 * opt.tolerance + max(depths.values()) - opt.squeeze_depth:
-            reject("squeeze does not reach")
-            continue
+        # Squeeze: from the pose with the pads on the surface, the joint offsets that press them
+        # with the grip forces at the hand's joint stiffness.
+        q_touch, _ = solve_ik(kin, q_grasp, surface, hand_joints, iterations=100, normal_weight=opt.normal_weight)
+        inward = {t.target.finger: -t.surface_normal for t in touches}
+        q_squeeze, kept = squeeze_pose(world, kin, q_touch, {f: forces[f] * inward[f] for f in fingers})
+        held = sum(forces[t.target.finger] * weight_carried(t.surface_normal, mu) for t in touches)
+        held /= obj.mass * GRAVITY
         q_pre, pre_meta = _pregrasp(world, kin, check, q_grasp, surface, hand_joints, opt)
         if q_pre is None:
             reject("x3 pre-grasp touches object or table")
@@ -441,6 +620,7 @@ def synthesize(
                 continue
             if (
                 at_grasp["object_other"] > opt.max_other_penetration
+                or at_grasp["object_pad"] > opt.max_pad_penetration
                 or at_grasp["table"] > 0.0
                 or at_grasp["self"] > opt.max_self_penetration
             ):
@@ -449,7 +629,6 @@ def synthesize(
         elif at_grasp["object_other"] > 0.01 or at_grasp["table"] > 0.0:
             reject("grasp pose penetrates the true object deeply")
             continue
-        score = at_grasp["object_tip"] + at_grasp["object_other"] + at_grasp["self"]
         plan = GraspPlan(
             hand=world.hand.name,
             arm="floating",
@@ -465,11 +644,15 @@ def synthesize(
                 "template": "thumb-opposed",
                 "template_offsets": {f: list(v) for f, v in tmpl.items()},
                 "fingers": fingers,
+                "n_fingers": len(fingers),
                 "yaw": yaw,
                 "palm_yaw_deg": float(yaw_deg),
                 "pad_height_fraction": float(frac),
-                "squeeze_depth_m": max(depths.values()),
-                "squeeze_depths_m": {f: round(d, 4) for f, d in depths.items()},
+                "pad_height_m": height,
+                "grip_forces_n": {f: round(forces[f], 3) for f in fingers},
+                "squeeze_torque_kept": {f: round(v, 3) for f, v in kept.items()},
+                "lift_margin": round(held, 3),
+                "friction": mu,
                 "standoff_m": opt.standoff,
                 "pad_error_m": float(err),
                 "palm_hold": palm_hold,
@@ -478,9 +661,8 @@ def synthesize(
                 **pre_meta,
             },
         )
-        found.append((score, plan))
         done.add((k, yaw_deg))
-    return [p for _, p in sorted(found, key=lambda item: item[0])]
+        yield plan
 
 
 def _pregrasp(
@@ -540,15 +722,27 @@ def perturbed_plan(
     scale_range: tuple[float, float] = (0.9, 1.1),
     joint_noise: float = 0.02,
     attempts: int = 3,
+    base: GraspPlan | None = None,
     **kwargs: Any,
 ) -> GraspPlan | None:
     """One plan made on a perturbed view of `obj` (per-axis scale in `scale_range`, N(0, `joint_noise`)
     on the used fingers' joints), its ×3 pre-grasp re-checked clear of the TRUE object and table.
 
-    Tries `attempts` random views; None when none gives a plan. `kwargs` go to `synthesize`.
+    With `base` (a plan of this module for the true object, e.g. one verified in simulation) the
+    same grasp is re-planned on the view: its fingers and their lateral offsets, palm yaw and pad
+    height; the perceived shape then moves the contacts and the squeeze, as a generator working
+    from a partial view would. Tries `attempts` random views; None when none gives a plan.
+    `kwargs` go to `synthesize`.
     """
     check = CollisionChecker(world, object_xy)
     joint_of = {n: i for i, n in enumerate(world.joint_names)}
+    if base is not None:
+        meta = base.metadata
+        kwargs.update(
+            template={f: (float(v[0]), float(v[1])) for f, v in meta["template_offsets"].items()},
+            yaws_deg=(float(meta["palm_yaw_deg"]),),
+            height_fractions=(float(meta["pad_height_fraction"]),),
+        )
     for attempt in range(attempts):
         scale = rng.uniform(*scale_range, size=3)
         if obj.kind == "sphere":
@@ -595,9 +789,14 @@ __all__ = [
     "SurfaceCaster",
     "SynthesisError",
     "SynthesisOptions",
+    "finger_counts",
     "fingertip_template",
+    "fit_template",
+    "grip_forces",
+    "iter_plans",
     "pad_touch",
     "perceived_object",
     "perturbed_plan",
+    "squeeze_pose",
     "synthesize",
 ]

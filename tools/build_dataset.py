@@ -1,32 +1,58 @@
-"""`coorgrasp dataset build`: synthesise floating-base grasps for generated objects into a dataset folder.
+"""`coorgrasp dataset build`: synthesise floating-base grasps for generated objects, verify them in
+simulation and write the ones that lift into a dataset folder.
 
 For every hand and each of the first `--objects` objects of `generate_objects(N, seed)`, the object
-stands at the scene's default position and `sim_backends.synthesis.synthesize` returns up to
-`--plans-per-object` checked plans (with `--uncertainty`: `perturbed_plan`, planned on a perceived,
-rescaled object with finger-joint noise, its ×3 pre-grasp re-checked against the true one). The
-folder is written with `tools.dataset.write_dataset` (ids ``<hand>-<object>-<k>``) plus a
-``synthesis.json`` summary: plans found per hand and object family, and timing.
-`coorgrasp bench grasps --dataset DIR` runs it.
+stands at the scene's default position and `sim_backends.synthesis.iter_plans` proposes up to
+`--candidates` checked plans of one finger count at a time. The count tried first rotates with the
+object index over the hand's template sizes (`finger_counts`: 3, 4, 2 and, on the Shadow, 5
+fingers), so the set mixes 2- to 5-finger grasps where the objects allow them; the other counts
+follow when no candidate of the first passes.
+
+**Verification.** Each candidate, in the planner's order, is run open-loop in simulation (the
+paper's baseline 1: guiding path, squeeze, lift; ideal contacts, no log file) and kept only if the
+object is lifted and held (`metrics.success`); the first `--plans-per-object` that pass are
+written. A candidate that fails is not written: it is counted (``failed_verification`` in the
+summary, with its final lift), and the next candidate is tried.
+
+With `--uncertainty`, each verified grasp is then re-planned on a perceived view of the object
+(`perturbed_plan` with the verified plan as its base: per-axis scale in [0.9, 1.1], finger-joint
+noise, the ×3 pre-grasp re-checked against the true object) and that imperfect plan is written,
+with the nominal plan's verification in its metadata (``verification``, ``"plan": "nominal"``).
+The imperfect plan itself is not required to lift: how each method copes with it is what
+`coorgrasp bench grasps` measures.
+
+The folder is written with `tools.dataset.write_dataset` (ids ``<hand>-<object>-<k>``) plus a
+``synthesis.json`` summary: plans per hand, object family and finger count, the verification
+counts, and timing. Each (hand, object) pair draws from its own random stream (seeded by the seed,
+the hand and the object index), so results do not depend on `--objects`, on the hands listed, or
+on `--workers`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from coorgrasp_rt.types import GraspPlan
 from sim_backends.models import HANDS
-from sim_backends.objects import generate_objects, object_family
+from sim_backends.objects import generated_object, object_family
 from sim_backends.scene import DEFAULT_OBJECT_XY
-from sim_backends.synthesis import SynthesisOptions, perturbed_plan, synthesize
+from sim_backends.synthesis import SynthesisOptions, finger_counts, iter_plans, perturbed_plan
 from sim_backends.world import SimWorld
 from tools.dataset import write_dataset
+
+VERIFY_METHOD = "open-loop"
 
 
 def _hands(text: str) -> tuple[str, ...]:
@@ -37,6 +63,117 @@ def _hands(text: str) -> tuple[str, ...]:
     return hands
 
 
+def verify_plan(plan: GraspPlan) -> dict[str, Any]:
+    """Run `plan` open-loop in simulation (ideal contacts, in-memory log); what it achieved."""
+    from tools.dryrun import DryRunConfig, run_dryrun
+
+    with tempfile.TemporaryDirectory(prefix="coorgrasp-verify-") as tmp:
+        path = Path(tmp) / "plan.json"
+        path.write_text(json.dumps(plan.to_json()))
+        cfg = DryRunConfig(
+            hand=plan.hand,
+            plan=path,
+            method=VERIFY_METHOD,
+            tactile="ideal",
+            log=Path(tmp) / "verify.mcap",
+            log_mode="memory",
+        )
+        result = run_dryrun(cfg)
+    return {
+        "method": VERIFY_METHOD,
+        "success": bool(result["success"]),
+        "lift_m": None if result["lift_m"] is None else round(float(result["lift_m"]), 4),
+        "pos_err_mm": None if result["pos_err_mm"] is None else round(float(result["pos_err_mm"]), 2),
+        "rot_err_deg": None if result["rot_err_deg"] is None else round(float(result["rot_err_deg"]), 2),
+        "final_phase": result["final_phase"],
+    }
+
+
+def preferred_counts(counts: tuple[int, ...], index: int) -> tuple[int, ...]:
+    """`counts` with the one object `index` should try first moved to the front (rotating over objects)."""
+    first = counts[index % len(counts)]
+    return (first, *(n for n in counts if n != first))
+
+
+def plan_object(
+    hand: str,
+    index: int,
+    seed: int,
+    uncertainty: bool = False,
+    plans_per_object: int = 1,
+    candidates: int = 3,
+) -> dict[str, Any]:
+    """Synthesise, verify (and with `uncertainty` perturb) the grasps of one hand on generated object
+    `index`: the plans to write (JSON) and what happened to every candidate."""
+    obj = generated_object(index, seed)
+    world = SimWorld(hand, obj, DEFAULT_OBJECT_XY, arm="floating")
+    rng = np.random.default_rng([seed, list(HANDS).index(hand), index])
+    options = SynthesisOptions()
+    kept: list[dict[str, Any]] = []
+    failed: list[dict[str, Any]] = []
+    no_view, runs, synth_s, verify_s = 0, 0, 0.0, 0.0
+    # One finger count at a time, the preferred one first: when all its candidates fail, the
+    # object still gets a grasp of another size. Plans come from the search lazily, so an object
+    # whose first candidate lifts costs one search step.
+    for n_fingers in preferred_counts(finger_counts(world), index):
+        search = iter_plans(world, obj, DEFAULT_OBJECT_XY, rng, n_fingers=n_fingers, options=options)
+        for _ in range(candidates):
+            if len(kept) >= plans_per_object:
+                break
+            start = time.perf_counter()
+            plan = next(search, None)
+            synth_s += time.perf_counter() - start
+            if plan is None:
+                break
+            start = time.perf_counter()
+            runs += 1
+            verdict = verify_plan(plan)
+            if verdict["success"] and uncertainty:
+                perturbed = perturbed_plan(world, obj, DEFAULT_OBJECT_XY, rng, base=plan, options=options)
+                if perturbed is None:
+                    no_view += 1
+                    verdict = None
+                plan = perturbed
+            verify_s += time.perf_counter() - start
+            if verdict is None:
+                continue
+            if not verdict["success"]:
+                failed.append({"fingers": plan.metadata["fingers"], **verdict})
+                continue
+            verdict["plan"] = "nominal" if uncertainty else "this"  # what was run: the base plan or this one
+            kept.append({**plan.to_json(), "metadata": {**plan.metadata, "verification": verdict}})
+        if len(kept) >= plans_per_object:
+            break
+    return {
+        "hand": hand,
+        "index": index,
+        "object": obj.name or obj.kind,
+        "family": object_family(obj),
+        "plans": kept,
+        "candidates": runs,
+        "failed_verification": failed,
+        "no_perturbed_view": no_view,
+        "synth_s": synth_s,
+        "verify_s": verify_s,
+    }
+
+
+def _plan_object_job(job: tuple[str, int, int, bool, int, int]) -> dict[str, Any]:
+    return plan_object(*job)
+
+
+def _quiet_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _results(jobs: list[tuple[str, int, int, bool, int, int]], workers: int) -> Iterator[dict[str, Any]]:
+    if workers <= 1:
+        yield from map(_plan_object_job, jobs)
+        return
+    with ProcessPoolExecutor(max_workers=workers, initializer=_quiet_worker) as pool:
+        yield from pool.map(_plan_object_job, jobs, chunksize=1)
+
+
 def build(
     hands: tuple[str, ...],
     n_objects: int,
@@ -45,40 +182,43 @@ def build(
     uncertainty: bool = False,
     plans_per_object: int = 1,
     progress: bool = True,
+    candidates: int = 3,
+    workers: int = 1,
 ) -> dict[str, Any]:
-    """Synthesise and write the dataset; returns the summary (also written as ``synthesis.json``)."""
+    """Synthesise, verify and write the dataset; returns the summary (also written as ``synthesis.json``)."""
     from tqdm import tqdm
 
-    objects = generate_objects(n_objects, seed)
-    rng = np.random.default_rng(seed)
-    options = SynthesisOptions(max_plans=plans_per_object)
+    started = time.perf_counter()
+    jobs = [(h, i, seed, uncertainty, plans_per_object, candidates) for h in hands for i in range(n_objects)]
     items: list[dict[str, Any]] = []
-    found: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(lambda: [0, 0]))
-    times: list[float] = []
-    bar = tqdm(
-        total=len(hands) * len(objects), desc="dataset build", unit="object", disable=not progress, file=sys.stderr
-    )
-    for hand in hands:
-        for obj in objects:
-            world = SimWorld(hand, obj, DEFAULT_OBJECT_XY, arm="floating")
-            start = time.perf_counter()
-            if uncertainty:
-                plans = []
-                for _ in range(plans_per_object):
-                    plan = perturbed_plan(world, obj, DEFAULT_OBJECT_XY, rng, options=options)
-                    if plan is not None:
-                        plans.append(plan)
-            else:
-                plans = synthesize(world, obj, DEFAULT_OBJECT_XY, rng, options=options)
-            times.append(time.perf_counter() - start)
-            family = object_family(obj)
-            found[hand][family][1] += 1
-            found[hand][family][0] += bool(plans)
-            label = obj.name or obj.kind
-            for k, plan in enumerate(plans):
-                items.append({"plan": plan.to_json(), "id": f"{hand}-{label}-{k}", "object": label})
-            bar.update()
-            bar.set_postfix_str(f"{hand} {label}: {len(plans)} plan(s)")
+    families: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(lambda: [0, 0]))
+    per_hand: dict[str, Counter] = defaultdict(Counter)
+    fingers: dict[str, Counter] = defaultdict(Counter)
+    failures: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    synth_s: list[float] = []
+    verify_s: list[float] = []
+    bar = tqdm(total=len(jobs), desc="dataset build", unit="object", disable=not progress, file=sys.stderr)
+    for result in _results(jobs, workers):
+        hand, label, plans = result["hand"], result["object"], result["plans"]
+        synth_s.append(result["synth_s"])
+        verify_s.append(result["verify_s"])
+        families[hand][result["family"]][1] += 1
+        families[hand][result["family"]][0] += bool(plans)
+        stats = per_hand[hand]
+        stats["objects"] += 1
+        stats["objects_with_plans"] += bool(plans)
+        stats["candidates"] += result["candidates"]
+        stats["verified"] += len(plans) + result["no_perturbed_view"]
+        stats["failed_verification"] += len(result["failed_verification"])
+        stats["no_perturbed_view"] += result["no_perturbed_view"]
+        stats["plans"] += len(plans)
+        for failure in result["failed_verification"]:
+            failures[hand].append({"object": label, **failure})
+        for k, plan in enumerate(plans):
+            fingers[hand][len(plan["metadata"]["fingers"])] += 1
+            items.append({"plan": plan, "id": f"{hand}-{label}-{k}", "object": label})
+        bar.update()
+        bar.set_postfix_str(f"{hand} {label}: {len(plans)} plan(s)")
     bar.close()
     index = write_dataset(out, items)
     summary = {
@@ -87,48 +227,77 @@ def build(
         "objects": n_objects,
         "seed": seed,
         "uncertainty": uncertainty,
+        "verification": f"{VERIFY_METHOD} lift in simulation; failing candidates are not written",
         "plans": len(items),
+        "per_hand": {h: dict(per_hand[h]) for h in hands},
+        "finger_counts": {h: {str(n): c for n, c in sorted(fingers[h].items())} for h in hands},
         "objects_with_plans": {
-            h: {f: {"with_plan": c[0], "total": c[1]} for f, c in fam.items()} for h, fam in found.items()
+            h: {f: {"with_plan": c[0], "total": c[1]} for f, c in families[h].items()} for h in hands
         },
+        "failed_verification": {h: failures[h] for h in hands},
         "seconds_per_object": {
-            "mean": float(np.mean(times)) if times else 0.0,
-            "max": float(np.max(times)) if times else 0.0,
+            "synthesis_mean": float(np.mean(synth_s)) if synth_s else 0.0,
+            "verification_mean": float(np.mean(verify_s)) if verify_s else 0.0,
+            "max": float(np.max(np.add(synth_s, verify_s))) if synth_s else 0.0,
         },
+        "workers": workers,
+        "wall_s": round(time.perf_counter() - started, 1),
     }
     (Path(out) / "synthesis.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.objects < 1:
-        print("coorgrasp dataset build: error: --objects must be ≥ 1", file=sys.stderr)
-        return 2
+    for name in ("objects", "plans_per_object", "candidates", "workers"):
+        if getattr(args, name) < 1:
+            print(f"coorgrasp dataset build: error: --{name.replace('_', '-')} must be ≥ 1", file=sys.stderr)
+            return 2
     summary = build(
-        args.hands, args.objects, args.seed, args.out, args.uncertainty, args.plans_per_object, not args.no_progress
+        args.hands,
+        args.objects,
+        args.seed,
+        args.out,
+        args.uncertainty,
+        args.plans_per_object,
+        not args.no_progress,
+        args.candidates,
+        args.workers,
     )
-    for hand, families in summary["objects_with_plans"].items():
-        parts = ", ".join(f"{f} {c['with_plan']}/{c['total']}" for f, c in families.items())
-        print(f"{hand}: {parts}")
+    for hand in summary["hands"]:
+        s = summary["per_hand"].get(hand, {})
+        parts = ", ".join(f"{f} {c['with_plan']}/{c['total']}" for f, c in summary["objects_with_plans"][hand].items())
+        counts = ", ".join(f"{n} fingers: {c}" for n, c in summary["finger_counts"][hand].items())
+        print(
+            f"{hand}: {s.get('plans', 0)} plans on {s.get('objects_with_plans', 0)}/{s.get('objects', 0)} objects "
+            f"({parts}); {s.get('failed_verification', 0)} of {s.get('candidates', 0)} candidates failed "
+            f"{VERIFY_METHOD} verification; {counts}"
+        )
     t = summary["seconds_per_object"]
-    print(f"wrote {summary['plans']} plans to {summary['index']} ({t['mean']:.2f} s per object, max {t['max']:.2f} s)")
+    print(
+        f"wrote {summary['plans']} plans to {summary['index']} in {summary['wall_s']:.0f} s "
+        f"({t['synthesis_mean']:.2f} s synthesis + {t['verification_mean']:.2f} s verification per object)"
+    )
     return 0
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add ``build`` to a ``dataset`` sub-command's subparsers (``coorgrasp dataset build``)."""
     p = subparsers.add_parser(
-        "build", help="synthesise floating-base grasps for generated objects into a dataset folder"
+        "build", help="synthesise floating-base grasps for generated objects, verify them, write a dataset folder"
     )
     p.add_argument("--hands", type=_hands, default=("leap", "allegro", "shadow"), help="comma-separated (default: all)")
     p.add_argument("--objects", type=int, default=28, help="number of generated objects (default 28)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="dataset folder to write")
-    p.add_argument("--uncertainty", action="store_true", help="plan on perturbed object views with joint noise")
-    p.add_argument("--plans-per-object", type=int, default=1, help="plans per hand and object (default 1)")
+    p.add_argument("--uncertainty", action="store_true", help="write plans re-made on perturbed object views")
+    p.add_argument("--plans-per-object", type=int, default=1, help="verified plans per hand and object (default 1)")
+    p.add_argument(
+        "--candidates", type=int, default=3, help="plans to verify per hand, object and finger count (default 3)"
+    )
+    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
 
 
-__all__ = ["add_parser", "build", "run"]
+__all__ = ["add_parser", "build", "plan_object", "preferred_counts", "run", "verify_plan"]
