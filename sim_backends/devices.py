@@ -8,6 +8,7 @@ simulated time runs as fast as the CPU allows while control code sees an ordinar
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -71,17 +72,35 @@ class SimHand(_SimJointGroup):
 
 
 class SimGroundTruthTactile(LifecycleDevice):
-    """Contact states straight from MuJoCo: only pad contacts (`pads_only`) or every contact."""
+    """Contact states straight from MuJoCo: only pad contacts (`pads_only`) or every contact.
 
-    def __init__(self, world: SimWorld, pads_only: bool = False, name: str = "tactile") -> None:
+    noise_scale > 0 adds the paper's Table IV sensing noise: on each axis of each contact force a
+    Gaussian with standard deviation noise_scale × ‖f‖ (seeded by `seed`); positions and frames stay exact.
+    """
+
+    def __init__(
+        self, world: SimWorld, pads_only: bool = False, name: str = "tactile", noise_scale: float = 0.0, seed: int = 0
+    ) -> None:
+        if not (np.isfinite(noise_scale) and noise_scale >= 0.0):
+            raise ValueError(f"noise_scale must be finite and ≥ 0, got {noise_scale}")
         self.world = world
         self.pads_only = pads_only
         self.name = name
+        self.noise_scale = float(noise_scale)
+        self._rng = np.random.default_rng(seed)
         self.lifecycle = Lifecycle(name)
 
     def read(self, time: float) -> list[ContactState]:
         self.lifecycle.require(*_READ_STATES)
-        return self.world.contact_states(pads_only=self.pads_only)
+        contacts = self.world.contact_states(pads_only=self.pads_only)
+        if self.noise_scale == 0.0:
+            return contacts
+        noisy = []
+        for c in contacts:
+            sigma = self.noise_scale * float(np.linalg.norm(c.force))
+            force = c.force + self._rng.normal(0.0, sigma, 3) if sigma > 0.0 else c.force
+            noisy.append(dataclasses.replace(c, force=force))
+        return noisy
 
 
 class LockstepClock:

@@ -449,11 +449,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from sim_backends.models import ModelLoadError
+
     try:
         return int(args.func(args))
     except KeyboardInterrupt:
         print("coorgrasp: interrupted", file=sys.stderr)
         return 130
+    except ModelLoadError as exc:  # no network and no MENAGERIE_ROOT: say what to do, not a traceback
+        print(f"coorgrasp: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -164,11 +164,14 @@ def make_controller(
 def make_tactile(cfg: DryRunConfig, world: SimWorld, clock: LockstepClock, joint_names: tuple[str, ...]) -> Any:
     """The contact source of a run: simulated Tac3D frames through the pipeline, or ideal contacts.
 
-    "ideal" reports every hand–object contact on any link (the paper's simulation study);
+    "ideal" reports every hand–object contact on any link (the paper's simulation study), with
+    Gaussian force noise of std `tactile_noise` × ‖f‖ per axis (Table IV's definition);
     "tac3d" only what the fingertip sensors see, with the Table IV noise at `tactile_noise`.
     """
     if cfg.tactile == "ideal":
-        return SimGroundTruthTactile(world, pads_only=False, name="ideal-tactile")
+        return SimGroundTruthTactile(
+            world, pads_only=False, name="ideal-tactile", noise_scale=cfg.tactile_noise, seed=cfg.seed
+        )
     sensors = SimTac3DArray(world, Tac3DModelConfig(noise_scale=cfg.tactile_noise), seed=cfg.seed)
     clock.every(1.0 / sensors.frame_rate, sensors.capture)
     pipeline = TactilePipeline(

@@ -52,3 +52,33 @@ def test_hand_tracks_command_with_model_gains(world):
     reached = hand.read(clock.now()).position
     np.testing.assert_allclose(reached, target, atol=0.03)
     assert world.kp[6] == pytest.approx(3.0)  # the LEAP actuators' kp from the MJCF
+
+
+def test_ideal_tactile_noise_follows_table_iv_definition() -> None:
+    """std of each force axis = noise scale × ‖f‖; seeded; positions and frames untouched; 0 = exact."""
+    import numpy as np
+
+    from coorgrasp_rt.types import ContactState
+    from drivers.base import LifecycleState
+    from sim_backends.devices import SimGroundTruthTactile
+
+    force = np.array([3.0, 0.0, 4.0])  # ‖f‖ = 5 N
+    contact = ContactState(0.0, "link", np.zeros(3), np.eye(3), force)
+
+    class World:
+        def contact_states(self, pads_only: bool = False) -> list[ContactState]:
+            return [contact]
+
+    def sensor(scale: float, seed: int) -> SimGroundTruthTactile:
+        device = SimGroundTruthTactile(World(), noise_scale=scale, seed=seed)  # type: ignore[arg-type]
+        device.lifecycle.state = LifecycleState.ACTIVE
+        return device
+
+    noisy = sensor(0.1, seed=4)
+    samples = np.array([noisy.read(0.0)[0].force for _ in range(4000)])
+    np.testing.assert_allclose(samples.mean(axis=0), force, atol=0.05)
+    np.testing.assert_allclose(samples.std(axis=0), 0.5, rtol=0.06)
+    again = sensor(0.1, seed=4)
+    np.testing.assert_array_equal(again.read(0.0)[0].force, samples[0])
+    assert np.array_equal(noisy.read(0.0)[0].frame, np.eye(3))
+    assert np.array_equal(sensor(0.0, seed=4).read(0.0)[0].force, force)
