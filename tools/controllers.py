@@ -28,8 +28,10 @@ def build_controller(
     joint_stiffness: np.ndarray,
     mpc: MpcConfig | None = None,
     arm_max_velocities: tuple[float, ...] | None = None,
+    solver: str | None = None,
 ) -> Any:
-    """The controller for `method`; `mpc` overrides the MPC settings (the method sets the ablation flags)."""
+    """The controller for `method`; `mpc` overrides the MPC settings (the method sets the ablation flags),
+    `solver` the QP backend of `mpc` (or of the hand's defaults)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
     if method == "open-loop":
@@ -39,6 +41,8 @@ def build_controller(
     base = mpc or MpcConfig(final_force=hand.final_force)
     if arm_max_velocities is not None and base.arm_max_velocities is None:
         base = dataclasses.replace(base, arm_max_velocities=tuple(arm_max_velocities))
+    if solver is not None:
+        base = dataclasses.replace(base, solver=solver)
     if method == "feedback":
         masks = finger_masks(limits, fingers)
         config = FeedbackConfig(final_force=base.final_force, hand_max_velocity=base.hand_max_velocity)

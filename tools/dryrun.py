@@ -16,11 +16,10 @@ from typing import Any
 import numpy as np
 
 from coorgrasp_rt.controller import GraspSequence, SequenceConfig
-from coorgrasp_rt.coorgrasp import MpcConfig
 from coorgrasp_rt.guiding import GuidingPath
 from coorgrasp_rt.kinematics import RobotKinematics
 from coorgrasp_rt.loop import ControlLoop, LoopConfig, contact_message
-from coorgrasp_rt.mpc import DEFAULT_BACKEND
+from coorgrasp_rt.mpc import BACKENDS, DEFAULT_BACKEND
 from coorgrasp_rt.types import GraspPlan, JointLimits, PlanError, parse_object
 from sim_backends.devices import LockstepClock, SimArm, SimGroundTruthTactile, SimHand
 from sim_backends.models import FLOATING_MAX_VELOCITY, HANDS, hand_joint_names, robot_model
@@ -148,14 +147,13 @@ def make_controller(
     solver: str = DEFAULT_BACKEND,
 ) -> Any:
     """The controller for `method` with the simulated hand's true joint stiffness (paper Appendix I.A)."""
-    try:
-        mpc = MpcConfig(final_force=world.hand.final_force, solver=solver)
-    except ValueError as exc:
-        raise InputError(f"--solver {solver!r}: {exc}") from exc
+    if solver not in BACKENDS:
+        raise InputError(f"--solver {solver!r}: unknown (known: {', '.join(BACKENDS)})")
     try:
         velocities = FLOATING_MAX_VELOCITY if world.arm == "floating" else None
+        hand, kp = world.hand, world.kp
         return build_controller(
-            method, path, sequence, kinematics, limits, world.hand, world.kp, mpc=mpc, arm_max_velocities=velocities
+            method, path, sequence, kinematics, limits, hand, kp, arm_max_velocities=velocities, solver=solver
         )
     except ValueError as exc:
         raise InputError(f"--method {method!r}: {exc}") from exc

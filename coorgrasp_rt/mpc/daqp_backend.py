@@ -110,7 +110,9 @@ def _analyse(qp: QP) -> _Layout:
 class DaqpSolver:
     """A DAQP solver for one phase's QPs (make one per phase), warm-started while the pattern repeats.
 
-    settings: DAQP settings overriding `DEFAULT_SETTINGS` (e.g. `time_limit` in s, `iter_limit`).
+    settings: DAQP settings overriding `DEFAULT_SETTINGS` (e.g. `iter_limit`, or `time_limit` in s: DAQP
+    checks it every few dozen iterations and then stops with exit flag −7, raised as SolverFailure
+    "time limit", so the controller holds its command instead of overrunning the period).
     """
 
     def __init__(self, **settings: Any) -> None:

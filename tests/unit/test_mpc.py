@@ -346,3 +346,21 @@ def test_daqp_reads_scaled_single_variable_rows_as_bounds() -> None:
     sol = DaqpSolver().solve(qp)
     np.testing.assert_allclose(sol.x, [0.5, -3.0], atol=1e-9)  # x0 ≤ min(2/2, 0.5), x1 ≥ −3
     assert sol.objective == pytest.approx(0.5 * (0.25 + 9.0) - 5.0 - 30.0)
+
+
+def test_daqp_time_limit_is_a_deadline() -> None:
+    """A solve that runs out of its time budget raises (the controller then holds its command).
+
+    DAQP looks at the clock every few dozen iterations, so this takes a 22-joint grasp QP whose cold
+    solve needs ≈ 70 (the benchmark's generator; the small random instances above need fewer than 30).
+    """
+    from tools import bench_mpc
+
+    world = bench_mpc._World()
+    episode = bench_mpc._new_episode(world, np.random.default_rng(3), "grasp")
+    qp = bench_mpc._step_qps(world, episode, 96)[0]
+    solved = DaqpSolver(time_limit=1.0).solve(qp)
+    assert solved.status == "solved" and solved.iterations > 40
+    with pytest.raises(SolverFailure) as info:
+        DaqpSolver(time_limit=1e-9).solve(qp)
+    assert info.value.status == "time limit"
