@@ -360,6 +360,8 @@ def test_bus_answers_while_the_world_lock_is_held(sim, bus, hand):
         while time.monotonic() - held_since < 3 * hand.config.rx_timeout_s:  # longer than both attempts
             time.sleep(0.01)  # older than max_state_age_s: every read is a sync read on the bus
             state = hand.read(0.0)
+        parked = world_q(sim, hand.joint_names)  # the lock is re-entrant; the physics has not moved since
     assert hand.stats["sync_reads"] - reads_before >= 5
     assert hand.stats["timeouts"] == timeouts_before
-    np.testing.assert_allclose(state.position, world_q(sim, hand.joint_names), atol=2 * RAD_PER_TICK)
+    # compared with the world as it was while parked: once the lock is released the fingers move on
+    np.testing.assert_allclose(state.position, parked, atol=2 * RAD_PER_TICK)
