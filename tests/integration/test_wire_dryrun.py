@@ -25,13 +25,16 @@ def test_wire_run_matches_the_in_process_run(wire_run, tmp_path):
 def test_fault_stops_the_run_and_names_the_device(fault, tmp_path):
     result = run_wire_dryrun(fault=parse_fault(f"{fault}@1.0"), log=tmp_path / "f.mcap")
     device = {"rtde": "ur5e", "dxl": "leap_hand", "tac3d": "tac3d"}[fault.split("-")[0]]
-    assert result["fault"] is not None and device in result["fault"]
+    cause = {"rtde-stall": "stalled", "dxl-overload": "overload", "tac3d-nan": "non_finite"}[fault]
+    # the injected fault itself, not another fault of the same device (e.g. a bus timeout during set-up)
+    assert result["fault"] is not None and device in result["fault"] and cause in result["fault"], result["fault"]
     assert not result["success"]
     # The log is readable up to the fault and records it.
     from tools.mcap_log import load_topics
 
     topics = load_topics(result["log"])
-    assert topics["/loop/fault"] and topics["/controller/step"]
+    counts = {topic: len(records) for topic, records in topics.items()}
+    assert topics.get("/loop/fault") and topics.get("/controller/step"), (result["fault"], counts)
 
 
 def test_garbage_datagrams_are_ridden_out(tmp_path):
