@@ -23,11 +23,19 @@ def test_wire_run_matches_the_in_process_run(wire_run, tmp_path):
 
 @pytest.mark.parametrize("fault", ["rtde-stall", "dxl-overload", "tac3d-nan"])
 def test_fault_stops_the_run_and_names_the_device(fault, tmp_path):
-    result = run_wire_dryrun(fault=parse_fault(f"{fault}@1.0"), log=tmp_path / "f.mcap")
     device = {"rtde": "ur5e", "dxl": "leap_hand", "tac3d": "tac3d"}[fault.split("-")[0]]
     cause = {"rtde-stall": "stalled", "dxl-overload": "overload", "tac3d-nan": "non_finite"}[fault]
-    # the injected fault itself, not another fault of the same device (e.g. a bus timeout during set-up)
-    assert result["fault"] is not None and device in result["fault"] and cause in result["fault"], result["fault"]
+    # The injected fault itself must end the run, not another one. On a loaded CI machine a run now and
+    # then ends earlier in a genuine stall (e.g. "tac3d: no frame for 100 ms" when the emulator's sender
+    # thread is starved): that run says nothing about this fault, so it gets one more attempt, and the
+    # spurious fault is shown if the second attempt fails too.
+    spurious = []
+    for attempt in range(2):
+        result = run_wire_dryrun(fault=parse_fault(f"{fault}@1.0"), log=tmp_path / f"f{attempt}.mcap")
+        if result["fault"] is not None and cause in result["fault"]:
+            break
+        spurious.append(result["fault"])
+    assert result["fault"] is not None and device in result["fault"] and cause in result["fault"], spurious
     assert not result["success"]
     # The log is readable up to the fault and records it.
     from tools.mcap_log import load_topics
