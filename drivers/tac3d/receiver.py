@@ -38,7 +38,9 @@ bounds at the Tac3D's 30 fps (33 ms frame period):
   i.e. ≈ 77 ms after the first frame that failed to arrive; 100 ms = 3 frame periods, so one or two
   lost frames (UDP) do not trip it, three in a row do;
 * a sensor sending garbage is flagged on its 3rd consecutive bad frame, 2 frame periods = 67 ms after the
-  first bad frame arrived (≤ 100 ms after the fault began); at 60 fps half that. (a) is set in time.
+  first bad frame arrived (≤ 100 ms after the fault began); at 60 fps half that. At 30 fps that 3rd frame
+  arrives about when (a) falls due (100 ms after the last good frame), so whichever fires first, the fault
+  names the rejection cause of the frames since the last good one.
 
 A fault stays latched until `clear_fault()`. Lifecycle: `configure()` binds the socket and starts the
 thread (CONFIGURED: may read, i.e. `drain`, `check`, `zero`), `activate`/`deactivate` as usual,
@@ -393,10 +395,17 @@ class Tac3DReceiver:
                     )
                 if sensor.watch_since is not None and now - sensor.watch_since > cfg.stale_after:
                     gap = now - sensor.watch_since
+                    # A sensor whose recent frames were all rejected is not silent: say why they were, since
+                    # at 30 fps the 3rd bad frame and the staleness limit fall due at about the same time.
+                    rejected = (
+                        f"; its last {sensor.bad_streak} frame(s) were rejected ({sensor.last_bad})"
+                        if sensor.bad_streak
+                        else ""
+                    )
                     return DeviceFault(
                         DEVICE,
                         f"sensor {sensor.sn}: no frame for {gap * 1e3:.0f} ms"
-                        f" (stale_after {cfg.stale_after * 1e3:.0f} ms)",
+                        f" (stale_after {cfg.stale_after * 1e3:.0f} ms){rejected}",
                     )
         return None
 

@@ -425,6 +425,22 @@ def test_nan_frames_are_rejected_then_fault(rig: Rig, receiver: Tac3DReceiver) -
         assert np.isfinite(frame.forces).all() and np.isfinite(frame.resultant_force).all()
 
 
+def test_a_stale_sensor_whose_frames_were_rejected_names_the_cause() -> None:
+    # At 30 fps the 3rd NaN frame and the default 100 ms staleness limit fall due together; whichever wins,
+    # the fault must say the frames were non-finite. Here the streak limit is out of reach, so staleness wins.
+    receiver = make_receiver(stale_after=Tac3DReceiverConfig().stale_after, max_bad_frames=1000)
+    rig = Rig(receiver)
+    try:
+        receiver.wait_ready(1.0)
+        collect(receiver, 0.2, check=False)
+        rig.senders.inject("tac3d-nan")
+        fault = wait_for_fault(receiver, 1.0)
+        assert "no frame for" in str(fault) and "rejected (non_finite" in str(fault), str(fault)
+    finally:
+        rig.close()
+        receiver.close()
+
+
 def test_garbage_is_counted_and_frames_keep_flowing(receiver: Tac3DReceiver) -> None:
     rig = Rig(receiver, garbage_per_frame=4)
     try:
