@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
 
 import numpy as np
@@ -43,11 +44,20 @@ def bus(sim):
 
 @pytest.fixture
 def sdk_port(bus):
+    # The unmodified SDK waits for a reply by polling the port in a loop that never sleeps, holding the GIL;
+    # the emulator thread in this same process then only runs at each GIL switch (5 ms by default), and a
+    # loaded machine made single pings overrun the SDK's 34 ms packet timeout. A short switch interval lets
+    # the emulator answer at once. (Our LeapHand driver's port handler waits without spinning.)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)
     port = dynamixel_sdk.PortHandler(bus.port)
     assert port.openPort()
     assert port.setBaudRate(4_000_000)  # termios calls on a pty: accepted, no effect
-    yield port, dynamixel_sdk.PacketHandler(2.0)
-    port.closePort()
+    try:
+        yield port, dynamixel_sdk.PacketHandler(2.0)
+    finally:
+        port.closePort()
+        sys.setswitchinterval(interval)
 
 
 @pytest.fixture
