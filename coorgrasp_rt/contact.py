@@ -82,7 +82,7 @@ def grasp_matrix_ncm(positions: ArrayLike, frames: ArrayLike) -> FloatArray:
     G = np.zeros((6, 3 * m))
     if m == 0:
         return G
-    arms_cm = (p - p.mean(axis=0)) * MOMENT_ARM_CM_PER_M
+    arms_cm = (p - p.sum(axis=0) / m) * MOMENT_ARM_CM_PER_M  # about the centroid (np.mean costs 10× more)
     # column 3i + k is frame row k of contact i (force part) and p̃_i × that row (moment part); the
     # cross product is written out (np.cross costs more than the rest of the function on a few contacts)
     rows = r.reshape(3 * m, 3).T  # (3, 3m)
@@ -108,15 +108,18 @@ def normalized_wrench(G: ArrayLike, forces: ArrayLike) -> FloatArray:
     m = f.size // 3
     if G.shape != (6, 3 * m) or f.size != 3 * m:
         raise ValueError(f"normalized_wrench: G {G.shape} does not match {f.size} forces")
-    out = np.zeros(6)
     if m == 0:
-        return out
-    per_contact = np.einsum("rij,ij->ri", G.reshape(6, m, 3), f.reshape(m, 3))  # (6, m)
-    for rows in (slice(0, 3), slice(3, 6)):
-        denom = float(np.linalg.norm(per_contact[rows], axis=0).sum())
-        if denom > _EPS:
-            out[rows] = per_contact[rows].sum(axis=1) / denom
-    return out
+        return np.zeros(6)
+    # few numpy calls: it runs every approach step (balance test) and its cost is all call overhead
+    per_contact = (G * f).reshape(6, m, 3).sum(axis=2)  # (6, m): each contact's force and moment
+    totals = per_contact.sum(axis=1).reshape(2, 3)
+    per_contact *= per_contact
+    denominators = np.sqrt(per_contact.reshape(2, 3, m).sum(axis=1)).sum(axis=1)  # Σᵢ‖·‖ per part
+    if denominators[0] > _EPS and denominators[1] > _EPS:
+        return (totals / denominators[:, None]).reshape(6)
+    for part in (0, 1):
+        totals[part] = totals[part] / denominators[part] if denominators[part] > _EPS else 0.0
+    return totals.reshape(6)
 
 
 def normalized_wrench_norm(positions: ArrayLike, frames: ArrayLike, forces: ArrayLike) -> float:

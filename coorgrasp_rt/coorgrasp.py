@@ -27,6 +27,7 @@ from coorgrasp_rt.mpc import (
     BACKENDS,
     DEFAULT_BACKEND,
     ApproachInputs,
+    BalanceSolver,
     GraspInputs,
     SolverFailure,
     approach_force_limit,
@@ -136,6 +137,7 @@ class CoorGraspController:
         budget = min(self.config.solve_budget, 0.4 * dt)
         self.approach_solver = make_solver(self.config.solver, time_limit=budget)
         self.grasp_solver = make_solver(self.config.solver, time_limit=budget)
+        self.balance_solver = BalanceSolver()  # warm-started across approach steps
         self.facets = self.config.facets if self.config.facets is not None else default_facets(self.config.solver)
         lag = self.config.lag_compensation
         self.lag_compensation = dt < LAG_COMPENSATION_PERIOD if lag is None else lag
@@ -273,7 +275,7 @@ class CoorGraspController:
         info: dict = {"n_contacts": contacts.m, "links": list(contacts.links), "normal_sum": contacts.normal_sum}
         started = wall.perf_counter()
         if self.phase is Phase.APPROACH:
-            balance = balance_test(contacts.positions, contacts.frames, mu=self.config.mu)
+            balance = balance_test(contacts.positions, contacts.frames, self.balance_solver, mu=self.config.mu)
             info["balance"] = balance.wrench_norm
             exhausted = self.index >= self.path.length - 1
             if (contacts.m >= 2 and balance.wrench_norm < self.config.balance_threshold) or exhausted:

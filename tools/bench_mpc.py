@@ -46,6 +46,7 @@ from coorgrasp_rt.mpc import (
     FORCE_SUM_WEIGHT,
     OSQP_DEFAULT_FACETS,
     ApproachInputs,
+    BalanceSolver,
     DaqpSolver,
     GraspInputs,
     OsqpSolver,
@@ -58,6 +59,7 @@ from coorgrasp_rt.mpc import (
     build_grasp_qp,
     desired_force,
     grasp_joint_weights,
+    nnls_balance_forces,
     true_cone_violation,
 )
 from coorgrasp_rt.mpc.qp import QP
@@ -317,9 +319,10 @@ def run(
     """Run the benchmark; print a report (or JSON) to `out` (stdout) and return the result dict.
 
     `instances` episodes per phase, each `steps_per_instance` consecutive MPC steps. Timing per MPC step:
-    OSQP (update + solve, warm-started, failures included; approach steps add the balance test by the
-    exact NNLS solve of `balance_test`) against SLSQP with the authors' settings (ftol 1e-6, maxiter 200)
-    on the same QPs, balance included; "build + solve" adds the builders' time (not the kinematics).
+    each backend (update + solve, warm-started, failures included; approach steps add the balance test
+    by the controller's warm-started DAQP solve of `balance_test`) against SLSQP with the authors'
+    settings (ftol 1e-6, maxiter 200) on the same QPs, balance included; "build + solve" adds the
+    builders' time (not the kinematics).
     Objective gaps are measured against a tight SLSQP solve (ftol 1e-10, maxiter 500) of the true-cone
     problem, because at ftol 1e-6 SLSQP itself is off by up to tens of percent on the small approach
     costs (reported). `force_sum_weight` None benchmarks the paper's hard Σ f_n = F_des.
@@ -339,11 +342,12 @@ def run(
         b: {p: [] for p in phases} for b in (*timed, *(f"{name}_build" for name in BENCH_BACKENDS))
     }
     build_times: list[float] = []
-    balance_times: dict[str, list[float]] = {"nnls": [], "osqp": []}
+    balance_times: dict[str, list[float]] = {"daqp": [], "nnls": [], "osqp": []}
     gaps: dict[str, dict[str, list[float]]] = {b: {p: [] for p in phases} for b in BENCH_BACKENDS}
     slsqp_loose_gaps: list[float] = []
     balance_norm_diff: list[float] = []
     balance_decision_mismatch = 0
+    nnls_objective_diff = 0.0
     violations: dict[str, list[float]] = {b: [] for b in BENCH_BACKENDS}
     balance_violations: list[float] = []
     sum_errors: list[float] = []
@@ -356,6 +360,7 @@ def run(
     for phase in phases:
         solvers: dict[str, Any] = {"daqp": DaqpSolver(), "osqp": OsqpSolver(**settings)}
         osqp_balance = OsqpSolver(**settings)
+        balance_solver = BalanceSolver()  # the controller keeps one, warm-started across steps
         sweep_solvers = {k: DaqpSolver() for k in sweep_facets}
         for episode_index in range(instances):
             ep = _new_episode(world, rng, phase)
@@ -379,11 +384,18 @@ def run(
                 step_time["slsqp"] = fast.solve_time
                 if balance_qp is not None and qp.layout.n_contacts >= 2:
                     t0 = time.perf_counter()
-                    bal = balance_test(extra["points"], extra["frames"], None, 0.3, BALANCE_FACETS)
-                    balance_wall = time.perf_counter() - t0  # G, NNLS and ‖w̄‖: all of it
+                    bal = balance_test(extra["points"], extra["frames"], balance_solver, 0.3, BALANCE_FACETS)
+                    balance_wall = time.perf_counter() - t0  # G, the solve and ‖w̄‖: all of it
                     for name in BENCH_BACKENDS:  # both controllers run the same exact balance test
                         step_time[name] += balance_wall
-                    balance_times["nnls"].append(balance_wall)
+                    balance_times["daqp"].append(balance_wall)
+                    t0 = time.perf_counter()
+                    G_nnls = grasp_matrix_ncm(extra["points"], extra["frames"])
+                    f_nnls = nnls_balance_forces(G_nnls, 0.3, BALANCE_FACETS)
+                    float(np.linalg.norm(normalized_wrench(G_nnls, f_nnls)))
+                    balance_times["nnls"].append(time.perf_counter() - t0)
+                    w_nnls = G_nnls @ f_nnls  # both are exact on the same polygon: same optimal ‖G f‖²
+                    nnls_objective_diff = max(nnls_objective_diff, abs(float(w_nnls @ w_nnls) - bal.objective))
                     try:
                         balance_times["osqp"].append(osqp_balance.solve(balance_qp).solve_time)
                     except SolverFailure:
@@ -397,7 +409,7 @@ def run(
                     balance_decision_mismatch += int((bal.wrench_norm < 0.2) != (w_s < 0.2))
                     if dump_path is not None:
                         tag = f"balance_{episode_index:03d}_{step:02d}"
-                        _dump(dump_path, tag, balance_qp, ref_bal.x, {"nnls": bal.forces})
+                        _dump(dump_path, tag, balance_qp, ref_bal.x, {"daqp": bal.forces, "nnls": f_nnls})
                 for name in timed:
                     times[name][phase].append(step_time[name])
                 for name in BENCH_BACKENDS:
@@ -487,6 +499,7 @@ def run(
             "balance_max_wrench_norm_diff": float(max(balance_norm_diff, default=math.nan)),
             "balance_decision_mismatches": balance_decision_mismatch,
             "balance_tests": len(balance_norm_diff),
+            "balance_max_objective_diff_daqp_nnls": nnls_objective_diff,
             "failures": failures,
         },
     }
@@ -524,9 +537,11 @@ def _print_report(r: dict[str, Any], out: Any) -> None:
         "    speedup over SLSQP (median, solve only): "
         + ", ".join(f"{name} {b['speedup']:.1f}x" for name, b in r["backends"].items()),
         f"    QP build alone (builders, no kinematics): median {d['build_ms']['median']:.3f}"
-        f" p99 {d['build_ms']['p99']:.3f};  balance test (NNLS, all of it) median"
-        f" {d['balance_ms']['nnls']['median']:.3f} p99 {d['balance_ms']['nnls']['p99']:.3f}"
-        f" (OSQP on it: {d['balance_ms']['osqp']['median']:.3f}/{d['balance_ms']['osqp']['p99']:.3f}, not used)",
+        f" p99 {d['build_ms']['p99']:.3f}",
+        f"    balance test (G, solve and ‖w̄‖), median/p99: warm DAQP {d['balance_ms']['daqp']['median']:.3f}"
+        f"/{d['balance_ms']['daqp']['p99']:.3f} (controller's);  not used: NNLS"
+        f" {d['balance_ms']['nnls']['median']:.3f}/{d['balance_ms']['nnls']['p99']:.3f},"
+        f" OSQP on its QP {d['balance_ms']['osqp']['median']:.3f}/{d['balance_ms']['osqp']['p99']:.3f}",
         "  max relative objective gap (backend − SLSQP_tight)/|SLSQP_tight| on the true cost:",
     ]
     for name, b in r["backends"].items():
@@ -544,8 +559,9 @@ def _print_report(r: dict[str, Any], out: Any) -> None:
         f"    grasp |Σ f_n − F_des| max {d['grasp_max_force_sum_error_n']:.2e} N",
         "  max violation of the TRUE cone/bounds/equalities: "
         + ", ".join(f"{name} {b['max_violation']:.2e}" for name, b in r["backends"].items()),
-        f"  balance test: max |‖w̄‖_nnls − ‖w̄‖_slsqp| {d['balance_max_wrench_norm_diff']:.2e},"
-        f" ε_b decisions differing {d['balance_decision_mismatches']}/{d['balance_tests']}",
+        f"  balance test: max |‖w̄‖_daqp − ‖w̄‖_slsqp| {d['balance_max_wrench_norm_diff']:.2e},"
+        f" ε_b decisions differing {d['balance_decision_mismatches']}/{d['balance_tests']};"
+        f" max |‖Gf‖²_daqp − ‖Gf‖²_nnls| {d['balance_max_objective_diff_daqp_nnls']:.1e}",
         f"  failures: {d['failures']}",
     ]
     print("\n".join(lines), file=out)

@@ -10,7 +10,14 @@ criterion, `desired_force` is the F_des schedule of Eq. 19.
 """
 
 from coorgrasp_rt.mpc.backends import BACKENDS, DEFAULT_BACKEND, QPSolver, default_facets, make_solver
-from coorgrasp_rt.mpc.balance import BALANCE_FACETS, BALANCE_THRESHOLD, BalanceResult, balance_test
+from coorgrasp_rt.mpc.balance import (
+    BALANCE_FACETS,
+    BALANCE_THRESHOLD,
+    BalanceResult,
+    BalanceSolver,
+    balance_test,
+    nnls_balance_forces,
+)
 from coorgrasp_rt.mpc.daqp_backend import DaqpSolver
 from coorgrasp_rt.mpc.osqp_backend import OsqpSolver
 from coorgrasp_rt.mpc.problems import (
@@ -45,6 +52,7 @@ __all__ = [
     "QP",
     "ApproachInputs",
     "BalanceResult",
+    "BalanceSolver",
     "ConstraintBlock",
     "DaqpSolver",
     "FrictionCone",
@@ -64,6 +72,7 @@ __all__ = [
     "desired_force",
     "grasp_joint_weights",
     "make_solver",
+    "nnls_balance_forces",
     "replace_inputs",
     "true_cone_violation",
 ]

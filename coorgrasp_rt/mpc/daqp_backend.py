@@ -58,22 +58,18 @@ class _Layout:
 
     DAQP takes bounds as [simple bounds on x_0..x_{n-1}; bounds of the general rows]: `ext_rows`
     picks, for each of those, the QP row it comes from (index m = "no bound", padded with ±inf) and
-    `ext_scale` the factor 1/a of a simple-bound row a·x_j. The general rows' dense matrix is filled
-    by scattering A.data[`data_index`] to (`data_row`, `data_col`).
+    `ext_scale` the factor 1/a of a simple-bound row a·x_j. `general` lists the rows of A kept as rows.
     """
 
     ext_rows: NDArray[np.int64]
     ext_scale: FloatArray
-    data_index: NDArray[np.int64]
-    data_row: NDArray[np.int64]
-    data_col: NDArray[np.int64]
-    n_general: int
+    general: NDArray[np.int64]
     box_vars: NDArray[np.int64]  # variables with a simple bound
     dynamics: NDArray[np.int64] | None  # positions among the general rows of f − K_s J u = f_t
 
 
 def _analyse(qp: QP) -> _Layout:
-    A = qp.A.tocsc()
+    A = qp.A.tocsc()  # the structural pattern (zeros included), so every QP of the pattern maps alike
     n_rows, n_vars = A.shape
     data_col = np.repeat(np.arange(n_vars), np.diff(A.indptr))
     data_row = A.indices.astype(np.int64)
@@ -90,7 +86,6 @@ def _analyse(qp: QP) -> _Layout:
     general = np.flatnonzero(~is_bound)
     position = np.full(n_rows, -1, dtype=np.int64)
     position[general] = np.arange(general.size)
-    keep = ~is_bound[data_row]
     dynamics = None
     if qp.has_block("dynamics"):
         dyn = np.arange(n_rows)[qp.block("dynamics").rows]
@@ -98,10 +93,7 @@ def _analyse(qp: QP) -> _Layout:
     return _Layout(
         ext_rows=np.concatenate([bound_row, general]),
         ext_scale=np.concatenate([bound_scale, np.ones(general.size)]),
-        data_index=np.flatnonzero(keep),
-        data_row=position[data_row[keep]],
-        data_col=data_col[keep],
-        n_general=int(general.size),
+        general=general,
         box_vars=np.flatnonzero(bound_row < n_rows),
         dynamics=dynamics,
     )
@@ -128,7 +120,7 @@ class DaqpSolver:
         self._active = None
 
     def _layout(self, qp: QP) -> tuple[tuple[object, ...] | None, _Layout]:
-        key = (*qp.pattern, qp.A.shape, qp.A.nnz) if qp.pattern else None
+        key = (*qp.pattern, qp.A_dense.shape) if qp.pattern else None
         layout = self._layouts.get(key) if key is not None else None
         if layout is None:
             layout = _analyse(qp)
@@ -142,16 +134,17 @@ class DaqpSolver:
         """Solve `qp`; raise SolverFailure unless DAQP reports it optimal."""
         start = time.perf_counter()
         key, layout = self._layout(qp)
-        P = qp.P.toarray()
-        n_vars = P.shape[0]
-        H = P + P.T
-        H.flat[:: n_vars + 1] -= P.diagonal()
-        A_general = np.zeros((layout.n_general, n_vars))
-        A_general[layout.data_row, layout.data_col] = qp.A.data[layout.data_index]
-        lower = np.append(qp.l, -np.inf)[layout.ext_rows] * layout.ext_scale
-        upper = np.append(qp.u, np.inf)[layout.ext_rows] * layout.ext_scale
-        equality = upper - lower <= 0.0
-        sense = np.where(equality, SENSE_EQUALITY, SENSE_INEQUALITY).astype(np.int32)
+        H = qp.P_dense
+        n_vars = H.shape[0]
+        A_general = qp.A_dense[layout.general]
+        rows = layout.ext_rows
+        lower = np.append(qp.l, -np.inf)[rows]
+        upper = np.append(qp.u, np.inf)[rows]
+        lower *= layout.ext_scale
+        upper *= layout.ext_scale
+        equality = upper <= lower
+        sense = equality.astype(np.int32)
+        sense *= SENSE_EQUALITY
         warm = key is not None and key == self._pattern and self._active is not None
         if warm:
             sense[self._active & ~equality] = SENSE_ACTIVE
@@ -181,8 +174,8 @@ class DaqpSolver:
         x[box] = np.minimum(np.maximum(x[box], lower[box]), upper[box])
         if layout.dynamics is not None:
             lay = qp.layout
-            rows = layout.dynamics
-            x[lay.forces] = lower[n_vars + rows] - A_general[rows, lay.increments] @ x[lay.increments]
+            dyn = layout.dynamics
+            x[lay.forces] = lower[n_vars + dyn] - A_general[dyn, lay.increments] @ x[lay.increments]
         objective = float(0.5 * x @ (H @ x) + f @ x + qp.constant)
         return QPSolution(
             x=x,

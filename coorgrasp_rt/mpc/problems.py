@@ -44,7 +44,6 @@ from coorgrasp_rt.mpc.qp import (
     ConstraintBlock,
     FrictionCone,
     VariableLayout,
-    assemble,
     cached_pattern,
     facet_directions,
 )
@@ -403,6 +402,13 @@ def _friction_rows(A: FloatArray, rows: slice, n: int, m: int, mu: float, facets
     A[r, col + 2] = np.tile(directions[:, 1], m)
 
 
+def friction_cone_matrix(m: int, mu: float, facets: int) -> FloatArray:
+    """(m·K × 3m) facet rows of the inner K-gon cone on stacked forces [f_n, f_d, f_e]: rows · f ≤ 0."""
+    A = np.zeros((m * facets, 3 * m))
+    _friction_rows(A, slice(0, m * facets), 0, m, mu, facets)
+    return A
+
+
 def _friction_upper(forces: FloatArray, mu: float, facets: int) -> FloatArray:
     """Upper bounds of the facet rows: 0, or the measured force's own facet value where f_t is outside.
 
@@ -470,9 +476,11 @@ def _finish(
     a_pattern = cached_pattern(("A", *key), a_mask)
     return QP(
         kind=kind,
-        P=assemble(2.0 * Q, p_pattern),
+        P_dense=Q + Q.T,  # P = 2Q, exactly symmetric
         q=b,
-        A=assemble(A, a_pattern),
+        A_dense=A,
+        P_pattern=p_pattern,
+        A_pattern=a_pattern,
         l=lb,
         u=u,
         layout=layout,

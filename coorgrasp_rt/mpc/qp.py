@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 import scipy.sparse as sp
@@ -89,14 +89,19 @@ class FrictionCone:
 class QP:
     """min ½xᵀPx + qᵀx + constant  s.t.  l ≤ Ax ≤ u   (OSQP form; equality rows have l = u).
 
+    The builders fill in dense matrices: `P_dense` (the full symmetric P) and `A_dense`; a dense solver
+    (DAQP) reads those directly. `P` (upper triangle, CSC) and `A` (CSC) are assembled from them on first
+    use, at the fixed structural pattern `P_pattern` / `A_pattern` when given (what OSQP's in-place
+    updates need), otherwise at the nonzeros. Building them costs more than the rest of a build
+    (scipy's sparse constructor), so a DAQP step never pays for it.
     `objective(x)` includes `constant`, so it equals the paper's cost (9)/(13)/(20) at x. `pattern`
     identifies the sparsity structure: two QPs with equal patterns differ only in values.
     """
 
     kind: str
-    P: sp.csc_matrix
+    P_dense: FloatArray
     q: FloatArray
-    A: sp.csc_matrix
+    A_dense: FloatArray
     l: FloatArray  # noqa: E741 (OSQP's name)
     u: FloatArray
     layout: VariableLayout
@@ -105,6 +110,22 @@ class QP:
     initial_guess: FloatArray
     friction: FrictionCone | None = None
     pattern: tuple[object, ...] = field(default=())
+    P_pattern: _Pattern | None = field(default=None, repr=False, compare=False)
+    A_pattern: _Pattern | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def P(self) -> sp.csc_matrix:  # noqa: N802 (OSQP's name)
+        """Upper triangle of P as CSC (OSQP's input), structural zeros of the pattern included."""
+        if self.P_pattern is not None:
+            return assemble(self.P_dense, self.P_pattern)
+        return sp.csc_matrix(np.triu(self.P_dense))
+
+    @cached_property
+    def A(self) -> sp.csc_matrix:  # noqa: N802 (OSQP's name)
+        """A as CSC, structural zeros of the pattern included."""
+        if self.A_pattern is not None:
+            return assemble(self.A_dense, self.A_pattern)
+        return sp.csc_matrix(self.A_dense)
 
     def block(self, name: str) -> ConstraintBlock:
         for block in self.blocks:
@@ -118,12 +139,11 @@ class QP:
     def objective(self, x: FloatArray) -> float:
         """The cost at x: ½xᵀPx + qᵀx + constant, with P read as the symmetric matrix it stores."""
         x = np.asarray(x, dtype=np.float64)
-        Px = self.P @ x + self.P.T @ x - self.P.diagonal() * x
-        return float(0.5 * x @ Px + self.q @ x + self.constant)
+        return float(0.5 * x @ (self.P_dense @ x) + self.q @ x + self.constant)
 
     def violation(self, x: FloatArray) -> float:
         """Largest violation of l ≤ Ax ≤ u at x (0 when feasible)."""
-        Ax = self.A @ np.asarray(x, dtype=np.float64)
+        Ax = self.A_dense @ np.asarray(x, dtype=np.float64)
         return float(max(0.0, np.max(self.l - Ax, initial=0.0), np.max(Ax - self.u, initial=0.0)))
 
     def describe(self) -> str:
@@ -201,8 +221,7 @@ def make_forces_consistent(qp: QP, x: np.ndarray) -> None:
         return
     rows = qp.block("dynamics").rows
     layout = qp.layout
-    A_dyn = qp.A[rows]
-    x[layout.forces] = qp.l[rows] - A_dyn[:, layout.increments] @ x[layout.increments]
+    x[layout.forces] = qp.l[rows] - qp.A_dense[rows, layout.increments] @ x[layout.increments]
 
 
 def clip_to_boxes(qp: QP, x: np.ndarray) -> None:

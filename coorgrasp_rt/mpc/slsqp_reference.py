@@ -45,9 +45,8 @@ class _Reference:
 
 def true_cone_problem(qp: QP) -> _Reference:
     """Split `qp` into bounds, linear equalities/inequalities (dense) and the true-cone contacts."""
-    P = qp.P.toarray()
-    P = P + P.T - np.diag(np.diag(P))
-    A = sp.csr_matrix(qp.A)
+    P = qp.P_dense.copy()
+    A = sp.csr_matrix(qp.A)  # the structural pattern: which rows are single-variable bounds
     keep = np.ones(A.shape[0], dtype=bool)
     if qp.friction is not None and qp.has_block(qp.friction.block):
         keep[qp.block(qp.friction.block).rows] = False
@@ -55,7 +54,7 @@ def true_cone_problem(qp: QP) -> _Reference:
     lower = np.full(size, -np.inf)
     upper = np.full(size, np.inf)
     row_nnz = np.diff(A.indptr)
-    dense = A.toarray()
+    dense = qp.A_dense
     general = []
     for r in np.flatnonzero(keep):
         if row_nnz[r] == 1:

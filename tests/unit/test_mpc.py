@@ -325,17 +325,13 @@ def test_daqp_warm_start_follows_a_closed_loop_sequence_exactly() -> None:
 
 def test_daqp_reads_scaled_single_variable_rows_as_bounds() -> None:
     """A row a·x_j with a ≠ 1 is a bound l/a ≤ x_j ≤ u/a; a second row on the same variable stays a row."""
-    import scipy.sparse as sp
-
     from coorgrasp_rt.mpc.qp import ConstraintBlock, VariableLayout
 
-    P = sp.csc_matrix(np.diag([1.0, 1.0]))
-    A = sp.csc_matrix(np.array([[2.0, 0.0], [0.0, 1.0], [1.0, 0.0]]))
     qp = QP(
         kind="approach",
-        P=sp.triu(P, format="csc"),
+        P_dense=np.diag([1.0, 1.0]),
         q=np.array([-10.0, 10.0]),
-        A=A,
+        A_dense=np.array([[2.0, 0.0], [0.0, 1.0], [1.0, 0.0]]),
         l=np.array([-2.0, -3.0, -np.inf]),
         u=np.array([2.0, 3.0, 0.5]),
         layout=VariableLayout(n_joints=2, n_contacts=0),
