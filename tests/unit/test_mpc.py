@@ -25,7 +25,7 @@ from coorgrasp_rt.mpc import (
     replace_inputs,
     true_cone_violation,
 )
-from coorgrasp_rt.mpc.balance import cone_generators
+from coorgrasp_rt.mpc.balance import BalanceSolver, cone_generators, nnls_balance_forces
 from coorgrasp_rt.mpc.qp import QP
 
 BACKENDS = {"daqp": DaqpSolver, "osqp": OsqpSolver}
@@ -141,6 +141,33 @@ def test_exact_balance_matches_the_reference_on_random_contacts() -> None:
         # inner polygon: never better than the true cone, and within what 64 facets lose
         assert exact.objective >= ref.objective - 1e-6
         assert exact.objective <= ref.objective * 1.01 + 1e-4
+
+
+def test_warm_balance_solver_equals_nnls_and_falls_back_to_it() -> None:
+    """The controller's warm-started DAQP balance solve and the stateless NNLS solve agree on the optimum
+    along a drifting contact sequence (as in consecutive approach steps), and a failed DAQP solve is
+    answered by NNLS and counted."""
+    rng = np.random.default_rng(11)
+    solver = BalanceSolver()
+    positions, frames = _contacts(rng, 4)
+    iterations = []
+    for _ in range(30):
+        positions = positions + rng.normal(scale=1e-3, size=positions.shape)
+        G = grasp_matrix_ncm(positions, frames)
+        warm, exact = solver.forces(G), nnls_balance_forces(G)
+        assert BalanceSolver().forces(G) @ G.T @ G @ BalanceSolver().forces(G) == pytest.approx(
+            exact @ G.T @ G @ exact, abs=1e-9
+        )
+        assert warm @ G.T @ G @ warm == pytest.approx(exact @ G.T @ G @ exact, abs=1e-9)
+        assert warm[0::3].sum() == pytest.approx(1.0, abs=1e-9)
+        iterations.append(solver.last_iterations)
+    assert solver.fallbacks == 0
+    assert np.median(iterations[1:]) <= 5  # warm starts take a handful of active-set iterations
+    starved = BalanceSolver(iter_limit=1)
+    G = grasp_matrix_ncm(*_contacts(rng, 5))
+    forces = starved.forces(G)
+    assert starved.fallbacks == 1
+    np.testing.assert_allclose(forces, nnls_balance_forces(G))
 
 
 def test_polyhedral_cone_is_an_inner_approximation() -> None:
