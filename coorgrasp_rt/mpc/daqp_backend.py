@@ -17,6 +17,7 @@ DAQP's automatic proximal regularisation (`eps_prox < 0`) handles that.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -65,7 +66,7 @@ class _Layout:
     ext_scale: FloatArray
     general: NDArray[np.int64]
     box_vars: NDArray[np.int64]  # variables with a simple bound
-    dynamics: NDArray[np.int64] | None  # positions among the general rows of f − K_s J u = f_t
+    dynamics: slice | NDArray[np.int64] | None  # positions among the general rows of f − K_s J u = f_t
 
 
 def _analyse(qp: QP) -> _Layout:
@@ -89,7 +90,10 @@ def _analyse(qp: QP) -> _Layout:
     dynamics = None
     if qp.has_block("dynamics"):
         dyn = np.arange(n_rows)[qp.block("dynamics").rows]
-        dynamics = position[dyn] if np.all(position[dyn] >= 0) else None
+        if np.all(position[dyn] >= 0):
+            dynamics = position[dyn]
+            if dynamics.size and np.array_equal(dynamics, np.arange(dynamics[0], dynamics[0] + dynamics.size)):
+                dynamics = slice(int(dynamics[0]), int(dynamics[0]) + dynamics.size)  # a view, not a copy
     return _Layout(
         ext_rows=np.concatenate([bound_row, general]),
         ext_scale=np.concatenate([bound_scale, np.ones(general.size)]),
@@ -163,7 +167,7 @@ class DaqpSolver:
             raise SolverFailure(qp.kind, "setup error", None, str(exc)) from exc
         exitflag = int(exitflag)
         x = np.array(x, dtype=np.float64)
-        if exitflag not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL) or not np.all(np.isfinite(x)):
+        if exitflag not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL) or not math.isfinite(float(x.sum())):  # NaN/inf anywhere
             self.reset()
             raise SolverFailure(qp.kind, EXIT_TEXT.get(exitflag, f"exit flag {exitflag}"), exitflag)
         self._active = np.asarray(info["lam"]) != 0.0
@@ -175,7 +179,8 @@ class DaqpSolver:
         if layout.dynamics is not None:
             lay = qp.layout
             dyn = layout.dynamics
-            x[lay.forces] = lower[n_vars + dyn] - A_general[dyn, lay.increments] @ x[lay.increments]
+            bounds = lower[n_vars:]
+            x[lay.forces] = bounds[dyn] - A_general[dyn, lay.increments] @ x[lay.increments]
         objective = float(0.5 * x @ (H @ x) + f @ x + qp.constant)
         return QPSolution(
             x=x,
