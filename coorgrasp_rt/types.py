@@ -20,13 +20,26 @@ FloatArray = NDArray[np.float64]
 
 
 def frozen_array(value: ArrayLike, shape: tuple[int | None, ...], name: str) -> FloatArray:
-    """Return `value` as a read-only float64 array of `shape` (None = any length) or raise."""
-    array = np.array(value, dtype=np.float64, copy=True)
+    """Return `value` as a read-only float64 array of `shape` (None = any length) or raise.
+
+    An array that is already read-only float64 and owns its memory is returned as is (nothing else can
+    write to it), so frozen values pass between frozen dataclasses without copies; anything else is copied.
+    """
+    if (
+        isinstance(value, np.ndarray)
+        and value.dtype == np.float64
+        and not value.flags.writeable
+        and value.base is None
+    ):
+        array = value
+    else:
+        array = np.array(value, dtype=np.float64, copy=True)
     if array.ndim != len(shape) or any(
         want is not None and have != want for have, want in zip(array.shape, shape, strict=True)
     ):
         raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")
-    array.setflags(write=False)
+    if array.flags.writeable:
+        array.setflags(write=False)
     return array
 
 
@@ -81,7 +94,7 @@ class JointCommand:
     def __post_init__(self) -> None:
         object.__setattr__(self, "names", tuple(self.names))
         position = frozen_array(self.position, (len(self.names),), "position")
-        if not np.all(np.isfinite(position)):
+        if not math.isfinite(float(position.sum())):  # NaN or inf anywhere (cheaper than np.all; per servo tick)
             raise ValueError(f"JointCommand: non-finite position {position.tolist()}")
         object.__setattr__(self, "position", position)
 

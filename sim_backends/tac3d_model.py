@@ -49,7 +49,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Generic, TypeVar
 
 import numpy as np
@@ -197,12 +197,18 @@ class Tac3DModel:
         )
         self._stuck = np.array(sorted(self.config.stuck_markers), dtype=np.intp)
         self._stuck_values: dict[str, np.ndarray] | None = None
+        self._unloaded: TactileFrame | None = None  # the frame of an untouched pad, when it is deterministic
         self._delay: DelayLine[TactileFrame] = DelayLine(self.config.latency)
         self._next_capture: float | None = None
         self.index = 0
         self.dropped = 0
         self.skipped = 0
         self.unseen_loads = 0
+
+    def reset_bias(self) -> None:
+        """Forget the drawn force bias (what a `$C` zeroing does to the real sensor's offsets)."""
+        self._bias = None
+        self._unloaded = None
 
     # -- pressure model ---------------------------------------------------------------------------------------
     def patch_radius(self, normal_load: float) -> float:
@@ -241,15 +247,17 @@ class Tac3DModel:
         return w
 
     # -- frames -----------------------------------------------------------------------------------------------
-    def marker_forces(self, loads: Iterable[LoadLike]) -> FloatArray:
-        """Noisy marker forces (400 × 3) [N] for `loads`, before bias and stuck markers."""
+    def marker_forces(self, loads: Iterable[LoadLike], weights: Sequence[FloatArray] | None = None) -> FloatArray:
+        """Noisy marker forces (400 × 3) [N] for `loads`, before bias and stuck markers.
+
+        `weights`: the loads' `marker_weights`, when the caller has them already."""
         cfg = self.config
         forces = np.zeros((N_MARKERS, 3))
-        for load in loads:
+        for k, load in enumerate(loads):
             if not isinstance(load, PadLoad):
                 load = PadLoad(*load)
             force = load.force_on_pad
-            w = self.marker_weights(load.position, -force[2])
+            w = weights[k] if weights is not None else self.marker_weights(load.position, -force[2])
             if not w.any():
                 self.unseen_loads += 1
                 continue
@@ -264,12 +272,13 @@ class Tac3DModel:
             forces += self.rng.normal(0.0, cfg.marker_noise_std, (N_MARKERS, 3))
         return forces
 
-    def _conform(self, normals: FloatArray, loads: Iterable[LoadLike]) -> None:
+    def _conform(self, normals: FloatArray, loads: list[PadLoad], weights: list[FloatArray]) -> None:
         """Inside each contact patch the gel takes the object's surface orientation (in place)."""
+        if all(load.surface_normal is None for load in loads):
+            return
         surface = np.zeros((N_MARKERS, 3))
-        for load in loads:
-            if isinstance(load, PadLoad) and load.surface_normal is not None:
-                w = self.marker_weights(load.position, -load.force_on_pad[2])
+        for load, w in zip(loads, weights, strict=True):
+            if load.surface_normal is not None:
                 surface += w[:, None] * load.surface_normal
         length = np.linalg.norm(surface, axis=1)
         inside = length > 0
@@ -278,9 +287,22 @@ class Tac3DModel:
     def synthesize(self, time: float, loads: Iterable[LoadLike] = ()) -> TactileFrame:
         """The frame the sensor captures at `time` [s] under `loads` (noise, bias, stuck markers applied)."""
         cfg = self.config
+        loads = [load if isinstance(load, PadLoad) else PadLoad(*load) for load in loads]
+        if not loads and cfg.marker_noise_std == 0 and self._unloaded is not None:
+            # nothing touches the pad and nothing is random: the unloaded frame again (its arrays are read-only)
+            frame = replace(self._unloaded, index=self.index, timestamp=time)
+        else:
+            frame = self._frame(time, loads)
+            if not loads and cfg.marker_noise_std == 0:
+                self._unloaded = frame
+        self.index += 1
+        return frame
+
+    def _frame(self, time: float, loads: list[PadLoad]) -> TactileFrame:
+        cfg = self.config
         geometry = cfg.geometry
-        loads = list(loads)
-        forces = self.marker_forces(loads)
+        weights = [self.marker_weights(load.position, -load.force_on_pad[2]) for load in loads]
+        forces = self.marker_forces(loads, weights)
         if self._bias is not None:
             forces += self._bias
         displacements = forces * self._compliance
@@ -289,14 +311,14 @@ class Tac3DModel:
         grad_y, grad_x = np.gradient(uz, geometry.pitch)
         normals = np.column_stack([-grad_x.ravel(), -grad_y.ravel(), np.ones(N_MARKERS)])
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        self._conform(normals, loads)
+        self._conform(normals, loads, weights)
         fields = {"positions": positions, "displacements": displacements, "normals": normals, "forces": forces}
         if self._stuck.size:
             if self._stuck_values is None:
                 self._stuck_values = {name: value[self._stuck].copy() for name, value in fields.items()}
             for name, value in fields.items():
                 value[self._stuck] = self._stuck_values[name]
-        frame = TactileFrame(
+        return TactileFrame(
             sn=cfg.sn,
             index=self.index,
             timestamp=time,
@@ -307,8 +329,6 @@ class Tac3DModel:
             resultant_force=forces.sum(axis=0),
             resultant_moment=np.cross(positions, forces).sum(axis=0),
         )
-        self.index += 1
-        return frame
 
     def poll(self, time: float, loads: Sequence[LoadLike] = ()) -> list[TactileFrame]:
         """Frames delivered by `time` [s]: captures every due frame period with `loads` held since the last

@@ -325,8 +325,6 @@ class Tac3DSenders:
         with self._model_lock:
             if hasattr(model, "reset_bias"):
                 model.reset_bias()
-            elif hasattr(model, "_bias"):  # Tac3DModel keeps its drawn bias here (no public reset yet)
-                model._bias = None
 
     def _close_sockets(self) -> None:
         for channel in self._channels.values():

@@ -158,3 +158,17 @@ def test_config_validation() -> None:
         Tac3DModelConfig(noise_spread="gaussian")
     with pytest.raises(ValueError):
         Tac3DModelConfig(stuck_markers=frozenset({400}))
+
+
+def test_an_untouched_pad_repeats_its_frame_until_the_bias_is_reset() -> None:
+    model = _model(force_bias_std=0.01, seed=5)
+    first, second = model.synthesize(0.0), model.synthesize(0.1)
+    assert (second.index, second.timestamp) == (first.index + 1, 0.1)
+    np.testing.assert_array_equal(first.forces, second.forces)
+    assert np.abs(first.forces).max() > 0  # the drawn bias
+    pressed = model.synthesize(0.2, [PadLoad([0.0, 0.0, 0.0], [0.0, 0.0, -1.0])])
+    assert pressed.forces[:, 2].sum() == pytest.approx(-1.0 + first.forces[:, 2].sum())
+    model.reset_bias()  # zeroing: the next untouched frame carries no bias
+    assert not model.synthesize(0.3).forces.any()
+    noisy = _model(marker_noise_std=1e-3, seed=5)  # random every frame: never repeated
+    assert not np.array_equal(noisy.synthesize(0.0).forces, noisy.synthesize(0.1).forces)
