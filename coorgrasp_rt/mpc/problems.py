@@ -72,9 +72,9 @@ DEFAULT_FACETS = 96
 Trade-off measured by tools/bench_mpc.py (true-cone SLSQP optimum as reference, 22-joint arm–hand):
 largest relative objective gap of the grasp QP 10–17 % at K = 16, ≈ 3 % at K = 32, ≈ 1 % at K = 64,
 ≈ 0.5 % at K = 96, ≈ 0.2 % at K = 128. The gap is relative to small (well balanced) costs. With the
-DAQP backend a facet row costs little (grasp step median 0.19 ms at K = 64 and 0.21–0.22 ms at K = 96,
-in separate runs of the benchmark), so 96 meets the 1 % goal with margin. ADMM pays for every row:
-OSQP's default stays at `OSQP_DEFAULT_FACETS`."""
+DAQP backend a facet row costs little (the benchmark's 160 grasp QPs, solved side by side in one run:
+median 0.25 ms at K = 24, 0.33 ms at K = 96), so 96 meets the 1 % goal with margin. ADMM pays for
+every row: OSQP's default stays at `OSQP_DEFAULT_FACETS`."""
 OSQP_DEFAULT_FACETS = 32
 """Facet count used with the OSQP backend: K = 64 roughly doubles OSQP's grasp solve against K = 32 and
 hits its iteration limit more often, so OSQP keeps 32 (≈ 3 % objective gap)."""
