@@ -5,8 +5,8 @@ returns an exit code: 0 done, 1 the procedure ran but failed (no contact, …), 
 
 In simulation (`--sim`) the procedures run on `calibration.fixture.FingerFixture` (LEAP hand alone,
 palm fixed, a fixed sphere against the chosen fingertip's pad). `calibrate kp --config robot.toml`
-runs the same press on the configured robot's drivers (`tools.calibrate_hw`); `model-check --config`
-is not wired to hardware yet and says so (exit 2).
+and `model-check --config robot.toml` run the same procedures on the configured robot's drivers
+(`tools.calibrate_hw`).
 """
 
 from __future__ import annotations
@@ -72,6 +72,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     mc.add_argument("--period", type=float, default=4.0, help="sine period [s]")
     mc.add_argument("--cycles", type=float, default=2.0)
     mc.add_argument("-o", "--output", type=Path, default=None, help="Fig. 10-style scatter plot (PNG)")
+    mc.add_argument("--yes", action="store_true", help="hardware: do not ask before pressing")
     mc.add_argument("--json", action="store_true")
     mc.set_defaults(func=cmd_model_check)
 
@@ -108,14 +109,43 @@ def _kp_hardware(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _hardware_unavailable(cmd: str, config: Path) -> int:
-    _err(
-        cmd,
-        f"--config {config}: hardware calibration is not available yet (no robot configuration loader); "
-        "the procedure itself runs on any HandDevice + TactileDevice (calibration.kp.collect_kp_samples). "
-        "Use --sim to run it on the simulated bench.",
+def _model_check_hardware(args: argparse.Namespace) -> int:
+    from calibration.kp import CalibrationError
+    from calibration.model_check import SineConfig
+    from drivers.base import DeviceFault
+    from tools.calibrate_hw import run_model_check_hardware
+    from tools.config import ConfigError
+
+    if args.sim_kp is not None:
+        _err("model-check", "--sim-kp applies to --sim only (on the robot the k_p comes from the config or --kp-file)")
+        return EXIT_INPUT
+    sine = SineConfig(amplitude=args.amplitude, period=args.period, cycles=args.cycles)
+    try:
+        result = run_model_check_hardware(
+            args.config, args.finger, args.kp_file, args.object_stiffness, sine, args.yes, args.output
+        )
+    except ConfigError as exc:
+        _err("model-check", str(exc))
+        return EXIT_INPUT
+    except (CalibrationError, DeviceFault, RuntimeError, OSError) as exc:
+        _err("model-check", str(exc))
+        return EXIT_FAILED
+    if args.json:
+        _print_json(result)
+        return EXIT_OK
+    print(
+        f"Motion-contact model (Eq. 8) vs sensed force changes, {args.finger} finger (robot {args.config}),"
+        f" {result['steps']} steps; k_p {result['kp']} ({result['kp_source']}), K_o {result['object_stiffness']:g} N/m"
     )
-    return EXIT_INPUT
+    for axis in ("n", "d", "e"):
+        r2, rel, spread = result["r2"][axis], result["rel_error"][axis], result["sensed_spread_n"][axis]
+        note = "  (barely excited: R² not meaningful)" if spread < 5e-3 else ""
+        r2_text = f"{r2:7.3f}" if r2 is not None else "    n/a"
+        rel_text = f"{rel:6.3f}" if rel is not None else "   n/a"
+        print(f"  {axis}: R² = {r2_text}   relative error {rel_text}   sensed Δf spread {spread:.3f} N{note}")
+    if args.output is not None:
+        print(f"  figure: {args.output}")
+    return EXIT_OK
 
 
 def _fixture(cmd: str, finger: str, sim_kp: float | None) -> Any:
@@ -210,11 +240,11 @@ def cmd_kp(args: argparse.Namespace) -> int:
 
 
 def cmd_model_check(args: argparse.Namespace) -> int:
-    if args.config is not None:
-        return _hardware_unavailable("model-check", args.config)
     if not (0 < args.amplitude <= 0.2 and 0.5 <= args.period <= 60 and 0.25 <= args.cycles <= 20):
         _err("model-check", "--amplitude must be in (0, 0.2] rad, --period in [0.5, 60] s, --cycles in [0.25, 20]")
         return EXIT_INPUT
+    if args.config is not None:
+        return _model_check_hardware(args)
     import numpy as np
 
     from calibration.kp import CalibrationError, CalibrationFileError, load_kp_calibration
