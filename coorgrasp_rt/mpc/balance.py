@@ -132,16 +132,20 @@ class BalanceSolver:
         self.last_iterations = 0
 
     def forces(self, G: FloatArray, mu: float = MU_SIM, facets: int = BALANCE_FACETS) -> FloatArray:
+        """The optimal f (3m, Σ f_n = 1) for G (6 × 3m); NNLS answers (and is counted) if DAQP fails."""
         m = G.shape[1] // 3
         key = (m, float(mu), int(facets))
         H = G.T @ G
         H += H  # the cost is ½ fᵀ(2GᵀG)f
-        model = self._models.get(key)
-        if model is None:
-            model = self._setup(H, *key)
-        else:
-            model.update(H=H)
-        x, _fval, exitflag, info = model.solve()
+        try:
+            model = self._models.get(key)
+            if model is None:
+                model = self._setup(H, *key)
+            else:
+                model.update(H=H)
+            x, _fval, exitflag, info = model.solve()
+        except (ValueError, TypeError, RuntimeError):  # DAQP rejected the data: the stateless solve instead
+            exitflag, x, info = -1, np.full(3 * m, math.nan), {}
         x = np.asarray(x, dtype=np.float64)
         if exitflag < 1 or not math.isfinite(float(x.sum())):  # a NaN or inf anywhere makes the sum non-finite
             self._models.pop(key, None)  # start cold next time
