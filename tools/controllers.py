@@ -17,6 +17,22 @@ from sim_backends.models import HandModel, hand_prefix
 
 METHODS = ("coorgrasp", "open-loop", "feedback", "no-arm", "independent-forces")
 
+COMPLIANT_HAND_FINAL_FORCE: dict[str, float] = {"allegro": 5.0, "shadow": 5.0}
+"""F_ub [N] the closed-loop methods use on the simulated Allegro and Shadow instead of the paper's 10 / 15 N.
+
+Why: the paper's values go with the reference implementation's hand actuators (kp 5 N·m/rad); these
+hands keep their Menagerie position gains (Allegro 1.0, Shadow 0.4–1.5, its distal pairs on one
+tendon), so at 10 / 15 N the finger joints lag their command by 0.3–0.95 rad (measured), far outside
+the small-deflection motion-contact model, and the forces' imbalance pushes the 0.1 kg objects
+over the table (measured: 11.5 / 24.6 mm against open-loop's 5.0 / 6.0 mm). 5 N is about the
+synthesised plans' grip (3 × the weight at the pads' μ = 0.5, ≈ 5.9 N in all); with it CoorGrasp
+moves the objects less than open-loop. `hand_final_force` applies it; an explicit `MpcConfig` wins."""
+
+
+def hand_final_force(hand: HandModel) -> float:
+    """F_ub [N] for `hand`'s closed-loop controllers: the paper's value, capped for compliant sim hands."""
+    return min(hand.final_force, COMPLIANT_HAND_FINAL_FORCE.get(hand.name, hand.final_force))
+
 
 def build_controller(
     method: str,
@@ -38,7 +54,7 @@ def build_controller(
         return OpenLoopController(path, sequence)
     prefix = hand_prefix(hand.name)
     fingers = {f: tuple(prefix + j for j in joints) for f, joints in hand.fingers.items()}
-    base = mpc or MpcConfig(final_force=hand.final_force)
+    base = mpc or MpcConfig(final_force=hand_final_force(hand))
     if arm_max_velocities is not None and base.arm_max_velocities is None:
         base = dataclasses.replace(base, arm_max_velocities=tuple(arm_max_velocities))
     if solver is not None:
