@@ -114,6 +114,11 @@ class ControlLoop:
             self.arm.write(time, JointCommand(time, self.arm_names, q[: self.n_arm]))
         self.hand.write(time, JointCommand(time, self.hand_names, q[self.n_arm :]))
 
+    def _record_state(self, time: float, arm: JointState | None, hand: JointState) -> None:
+        if arm is not None:
+            self.recorder.record("/arm/state", time, state_message(arm))
+        self.recorder.record("/hand/state", time, state_message(hand))
+
     def _hold(self, time: float) -> None:
         for device in (self.arm, self.hand):
             if device is None:
@@ -140,7 +145,7 @@ class ControlLoop:
         control_dt = 1.0 / cfg.control_rate_hz
         servo_dt = 1.0 / cfg.servo_rate_hz
         ticks = max(1, round(control_dt / servo_dt))
-        log_every = max(1, round(cfg.servo_rate_hz / cfg.state_log_rate_hz))
+        log_dt = 1.0 / cfg.state_log_rate_hz
         outcome = LoopOutcome(final_phase=Phase.APPROACH, steps=0)
         try:
             for device in self._devices():
@@ -158,9 +163,12 @@ class ControlLoop:
                 [observation.arm.position if observation.arm is not None else np.zeros(0), observation.hand.position]
             )
             self.controller.reset(observation, q_cmd)
-            tick_count = 0
+            next_log = time
             while True:
                 observation = self._observe(time)
+                if time >= next_log - 1e-9:  # the state just read is the one to log: no second read
+                    self._record_state(time, observation.arm, observation.hand)
+                    next_log = max(next_log + log_dt, time + 0.5 * log_dt)
                 started = wall.perf_counter()
                 result = self.controller.step(observation)
                 elapsed_ms = (wall.perf_counter() - started) * 1e3
@@ -190,15 +198,27 @@ class ControlLoop:
                     tick_time = time + k * servo_dt
                     self._write(tick_time, segment.at(tick_time))
                     self.clock.sleep_until(tick_time)
-                    tick_count += 1
-                    if tick_count % log_every == 0:
-                        if self.arm is not None:
-                            self.recorder.record("/arm/state", tick_time, state_message(self.arm.read(tick_time)))
-                        self.recorder.record("/hand/state", tick_time, state_message(self.hand.read(tick_time)))
-                if self.realtime and self.clock.now() > time + control_dt + 0.5 * control_dt:
-                    outcome.deadline_misses += 1
+                    # between control steps the state is read only for the log; the last tick's state is
+                    # the next observation's (read and logged there)
+                    if k < ticks and tick_time >= next_log - 1e-9:
+                        arm_state = self.arm.read(tick_time) if self.arm is not None else None
+                        self._record_state(tick_time, arm_state, self.hand.read(tick_time))
+                        next_log = max(next_log + log_dt, tick_time + 0.5 * log_dt)
                 q_cmd = q_next
-                time = time + control_dt
+                deadline = time + control_dt
+                time = deadline
+                if self.realtime:
+                    late = self.clock.now() - deadline
+                    if late > 0.5 * control_dt:
+                        # Overrun: count it and start the next period now, as ros2_control does, instead of
+                        # running the lost periods back to back (one stall would then count as many misses
+                        # and send a burst of commands).
+                        outcome.deadline_misses += 1
+                        self.recorder.record(
+                            "/loop/event", deadline, {"event": "deadline_miss", "late_ms": round(late * 1e3, 3)}
+                        )
+                        time = self.clock.now()
+                        next_log = min(next_log, time)
                 if time - t0 > cfg.max_duration_s:
                     raise TimeoutError(f"run exceeded {cfg.max_duration_s:.1f} s in phase {result.phase.value}")
         except (SafetyViolation, TimeoutError, RuntimeError, ValueError, OSError, KeyboardInterrupt) as exc:
