@@ -25,12 +25,7 @@ def frozen_array(value: ArrayLike, shape: tuple[int | None, ...], name: str) -> 
     An array that is already read-only float64 and owns its memory is returned as is (nothing else can
     write to it), so frozen values pass between frozen dataclasses without copies; anything else is copied.
     """
-    if (
-        isinstance(value, np.ndarray)
-        and value.dtype == np.float64
-        and not value.flags.writeable
-        and value.base is None
-    ):
+    if isinstance(value, np.ndarray) and value.dtype == np.float64 and not value.flags.writeable and value.base is None:
         array = value
     else:
         array = np.array(value, dtype=np.float64, copy=True)

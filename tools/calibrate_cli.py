@@ -15,6 +15,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -86,20 +87,31 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return cal
 
 
-def _kp_hardware(args: argparse.Namespace) -> int:
+def _on_robot(cmd: str, procedure: Callable[[], dict[str, Any]]) -> dict[str, Any] | int:
+    """Run a hardware procedure; its result, or the exit code after printing why it failed."""
     from calibration.kp import CalibrationError
     from drivers.base import DeviceFault
-    from tools.calibrate_hw import run_kp_hardware
     from tools.config import ConfigError
 
     try:
-        result = run_kp_hardware(args.config, args.finger, args.max_force, args.per_joint, args.yes, args.output)
+        return procedure()
     except ConfigError as exc:
-        _err("kp", str(exc))
+        _err(cmd, str(exc))
         return EXIT_INPUT
     except (CalibrationError, DeviceFault, RuntimeError, OSError) as exc:
-        _err("kp", str(exc))
+        _err(cmd, str(exc))
         return EXIT_FAILED
+
+
+def _kp_hardware(args: argparse.Namespace) -> int:
+    from tools.calibrate_hw import run_kp_hardware
+
+    result = _on_robot(
+        "kp",
+        lambda: run_kp_hardware(args.config, args.finger, args.max_force, args.per_joint, args.yes, args.output),
+    )
+    if isinstance(result, int):
+        return result
     if args.json:
         _print_json(result)
     else:
@@ -110,26 +122,21 @@ def _kp_hardware(args: argparse.Namespace) -> int:
 
 
 def _model_check_hardware(args: argparse.Namespace) -> int:
-    from calibration.kp import CalibrationError
     from calibration.model_check import SineConfig
-    from drivers.base import DeviceFault
     from tools.calibrate_hw import run_model_check_hardware
-    from tools.config import ConfigError
 
     if args.sim_kp is not None:
         _err("model-check", "--sim-kp applies to --sim only (on the robot the k_p comes from the config or --kp-file)")
         return EXIT_INPUT
     sine = SineConfig(amplitude=args.amplitude, period=args.period, cycles=args.cycles)
-    try:
-        result = run_model_check_hardware(
+    result = _on_robot(
+        "model-check",
+        lambda: run_model_check_hardware(
             args.config, args.finger, args.kp_file, args.object_stiffness, sine, args.yes, args.output
-        )
-    except ConfigError as exc:
-        _err("model-check", str(exc))
-        return EXIT_INPUT
-    except (CalibrationError, DeviceFault, RuntimeError, OSError) as exc:
-        _err("model-check", str(exc))
-        return EXIT_FAILED
+        ),
+    )
+    if isinstance(result, int):
+        return result
     if args.json:
         _print_json(result)
         return EXIT_OK

@@ -10,6 +10,7 @@ fixed object the operator put against it, the Tac3D pipeline senses the force. A
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 import time as wall
 from pathlib import Path
@@ -23,7 +24,6 @@ from calibration.kp import (
     collect_kp_samples,
     fit_kp,
     kp_calibration_document,
-    load_kp_calibration,
     write_kp_calibration,
 )
 from calibration.model_check import SineConfig, collect_model_check, compare_steps, scatter_plot
@@ -125,23 +125,16 @@ def run_model_check_hardware(config: Path, finger: str, kp_file: Path | None, ob
     (`[controller].object_stiffness`) unless `object_stiffness` is given.
     """
     cfg = load_config(config)
+    if kp_file is not None:  # as if the config's [calibration].kp named it
+        cfg = dataclasses.replace(cfg, kp_file=kp_file)
     link, mount = _finger_mount(cfg, config, finger)
     finger_joints = [HAND_PREFIX + j for j in LEAP.fingers[finger]]
-    stack = build_stack(cfg)
-    kp_source = joint_stiffness(cfg, stack.limits)[1]
-    kp_all = dict(zip(stack.limits.names, stack.joint_stiffness, strict=True))
-    if kp_file is not None:
-        try:
-            calibrated = load_kp_calibration(kp_file)
-        except CalibrationFileError as exc:
-            raise ConfigError(str(exc)) from exc
-        found = {j: calibrated.get(j, calibrated.get(j.removeprefix(HAND_PREFIX))) for j in finger_joints}
-        missing = [j for j, value in found.items() if value is None]
-        if missing:
-            raise ConfigError(f"{kp_file}: no k_p for {', '.join(missing)}")
-        kp_all.update(found)
-        kp_source = f"calibration {kp_file}"
-    kp = np.array([kp_all[j] for j in finger_joints], dtype=float)
+    try:
+        stack = build_stack(cfg)
+        kp_source = joint_stiffness(cfg, stack.limits)[1]
+    except CalibrationFileError as exc:
+        raise ConfigError(str(exc)) from exc
+    kp = stack.joint_stiffness[[stack.limits.index(j) for j in finger_joints]]
     stiffness = float(cfg.controller.object_stiffness if object_stiffness is None else object_stiffness)
     if not (np.isfinite(stiffness) and stiffness > 0):
         raise ConfigError(f"object stiffness {stiffness}: must be positive")

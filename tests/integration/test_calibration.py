@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -111,6 +112,13 @@ def test_cli_bad_inputs(capsys, tmp_path):
     assert _cli(["calibrate", "kp", "--sim", "--sim-kp", "-3"], capsys)[0] == 2
     code, out = _cli(["calibrate", "model-check", "--sim", "--kp-file", str(tmp_path / "none.json")], capsys)
     assert code == 2 and "error:" in out.err
+    # on the robot, bad input is refused before any device is touched
+    example = str(Path(__file__).parents[2] / "examples" / "robot.example.toml")
+    missing = str(tmp_path / "none.json")
+    code, out = _cli(["calibrate", "model-check", "--config", example, "--kp-file", missing], capsys)
+    assert code == 2 and "none.json" in out.err
+    code, out = _cli(["calibrate", "model-check", "--config", example, "--sim-kp", "2"], capsys)
+    assert code == 2 and "--sim-kp" in out.err
 
 
 def test_model_check_sim(tmp_path, capsys):

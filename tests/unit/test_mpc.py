@@ -154,11 +154,10 @@ def test_warm_balance_solver_equals_nnls_and_falls_back_to_it() -> None:
     for _ in range(30):
         positions = positions + rng.normal(scale=1e-3, size=positions.shape)
         G = grasp_matrix_ncm(positions, frames)
-        warm, exact = solver.forces(G), nnls_balance_forces(G)
-        assert BalanceSolver().forces(G) @ G.T @ G @ BalanceSolver().forces(G) == pytest.approx(
-            exact @ G.T @ G @ exact, abs=1e-9
-        )
-        assert warm @ G.T @ G @ warm == pytest.approx(exact @ G.T @ G @ exact, abs=1e-9)
+        warm, cold, exact = solver.forces(G), BalanceSolver().forces(G), nnls_balance_forces(G)
+        optimum = float(np.sum((G @ exact) ** 2))
+        assert float(np.sum((G @ cold) ** 2)) == pytest.approx(optimum, abs=1e-9)
+        assert float(np.sum((G @ warm) ** 2)) == pytest.approx(optimum, abs=1e-9)
         assert warm[0::3].sum() == pytest.approx(1.0, abs=1e-9)
         iterations.append(solver.last_iterations)
     assert solver.fallbacks == 0
