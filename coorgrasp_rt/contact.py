@@ -19,9 +19,11 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from coorgrasp_rt import kernels
+
 FloatArray = NDArray[np.float64]
 
-MOMENT_ARM_CM_PER_M = 100.0
+MOMENT_ARM_CM_PER_M = kernels.ARM_CM_PER_M  # 100.0
 """Scale from a lever arm in m to one in cm: with it the moment rows of G are in N·cm."""
 
 OBJECT_STIFFNESS_SIM = 1e5
@@ -76,21 +78,11 @@ def grasp_matrix_ncm(positions: ArrayLike, frames: ArrayLike) -> FloatArray:
     positions: (m, 3) contact positions in m (world); frames: (m, 3, 3) contact frames, rows [n; d; e].
     The lever arm p̃ is taken relative to the centroid of the contact points and converted to cm, so
     G f is [total force in N; total moment about the centroid in N·cm]. m = 0 gives a 6 × 0 matrix.
+    (The arithmetic is `kernels.grasp_matrix`: it runs every control step.)
     """
     p, r = _as_contacts(positions, frames)
-    m = p.shape[0]
-    G = np.zeros((6, 3 * m))
-    if m == 0:
-        return G
-    arms_cm = (p - p.sum(axis=0) / m) * MOMENT_ARM_CM_PER_M  # about the centroid (np.mean costs 10× more)
-    # column 3i + k is frame row k of contact i (force part) and p̃_i × that row (moment part); the
-    # cross product is written out (np.cross costs more than the rest of the function on a few contacts)
-    rows = r.reshape(3 * m, 3).T  # (3, 3m)
-    a = np.repeat(arms_cm, 3, axis=0).T  # (3, 3m)
-    G[:3] = rows
-    G[3] = a[1] * rows[2] - a[2] * rows[1]
-    G[4] = a[2] * rows[0] - a[0] * rows[2]
-    G[5] = a[0] * rows[1] - a[1] * rows[0]
+    G = np.empty((6, 3 * p.shape[0]))
+    kernels.grasp_matrix(np.ascontiguousarray(p), np.ascontiguousarray(r), G)
     return G
 
 
@@ -102,24 +94,16 @@ def normalized_wrench(G: ArrayLike, forces: ArrayLike) -> FloatArray:
     contact exerts any force, or no moment, e.g. a single contact whose lever arm about the centroid
     is zero) is reported as 0 for that part, never NaN. Hence a single pushing contact gives
     ‖w̄‖ = 1 and all-zero forces give w̄ = 0 — callers deciding "balanced" must also require force.
+    (The arithmetic is `kernels.wrench`.)
     """
-    G = np.asarray(G, dtype=np.float64)
-    f = np.asarray(forces, dtype=np.float64).reshape(-1)
+    G = np.ascontiguousarray(G, dtype=np.float64)
+    f = np.ascontiguousarray(forces, dtype=np.float64).reshape(-1)
     m = f.size // 3
     if G.shape != (6, 3 * m) or f.size != 3 * m:
         raise ValueError(f"normalized_wrench: G {G.shape} does not match {f.size} forces")
-    if m == 0:
-        return np.zeros(6)
-    # few numpy calls: it runs every approach step (balance test) and its cost is all call overhead
-    per_contact = (G * f).reshape(6, m, 3).sum(axis=2)  # (6, m): each contact's force and moment
-    totals = per_contact.sum(axis=1).reshape(2, 3)
-    per_contact *= per_contact
-    denominators = np.sqrt(per_contact.reshape(2, 3, m).sum(axis=1)).sum(axis=1)  # Σᵢ‖·‖ per part
-    if denominators[0] > _EPS and denominators[1] > _EPS:
-        return (totals / denominators[:, None]).reshape(6)
-    for part in (0, 1):
-        totals[part] = totals[part] / denominators[part] if denominators[part] > _EPS else 0.0
-    return totals.reshape(6)
+    out = np.zeros(6)
+    kernels.wrench(G, f, out)
+    return out
 
 
 def normalized_wrench_norm(positions: ArrayLike, frames: ArrayLike, forces: ArrayLike) -> float:

@@ -17,9 +17,10 @@ the polyhedral inner cone must not cost more than ~1 % of the objective.
 it as `coorgrasp bench mpc`; `python -m tools.bench_mpc [--json] [--dump DIR] [--instances N]
 [--facets K] [--osqp-facets K] [--hard-force-sum]` also works. JSON keys (the issue's): osqp/slsqp
 {median_ms, p99_ms}, speedup, max_rel_objective_gap, max_violation (OSQP's), instances (MPC steps);
-and daqp {median_ms, p99_ms}, controller_backend, backends {name: {median_ms, p99_ms, speedup,
-max_rel_objective_gap, max_violation, …}}, details. `--dump DIR` writes one .npz per QP (the DAQP
-instance: P, q, A, l, u, x_reference, x_daqp, and x_osqp: OSQP's answer at its own facet count).
+and daqp {median_ms, p99_ms}, controller_backend, kernels ("c" or "numpy": which per-step arithmetic
+ran), backends {name: {median_ms, p99_ms, speedup, max_rel_objective_gap, max_violation, …}}, details.
+`--dump DIR` writes one .npz per QP (the DAQP instance in its full [u; f] form: P, q, A, l, u,
+x_reference, x_daqp, and x_osqp: OSQP's answer at its own facet count).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from coorgrasp_rt import kernels
 from coorgrasp_rt.contact import contact_frame, grasp_matrix_ncm, motion_contact_stiffness, normalized_wrench
 from coorgrasp_rt.kinematics import RobotKinematics, pose_error
 from coorgrasp_rt.mpc import (
@@ -483,6 +485,7 @@ def run(
         # … and the controller's default backend, measured in the same run on the same QPs
         "daqp": timing("daqp"),
         "controller_backend": DEFAULT_BACKEND,
+        "kernels": kernels.BACKEND,
         "backends": by_backend,
         "details": {
             "facets": facets,
@@ -522,7 +525,8 @@ def _print_report(r: dict[str, Any], out: Any) -> None:
         f"MPC benchmark: UR5e + LEAP (22 joints), {r['instances']} MPC steps, {d['facets']}-facet cone"
         f" (OSQP: {d['osqp_facets']}), "
         + (f"soft force sum (w = {soft:g})" if soft is not None else "hard force sum (Eq. 15)"),
-        "  time per MPC step, ms (approach step = approach QP + balance test; failed solves included):",
+        "  time per MPC step, ms (approach step = approach QP + balance test; failed solves included);"
+        + (" arithmetic in the C kernels" if r["kernels"] == "c" else " numpy twins: the C kernels are not built"),
     ]
     for name, b in r["backends"].items():
         tag = " (controller default)" if name == r["controller_backend"] else ""

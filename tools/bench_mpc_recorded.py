@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from coorgrasp_rt import kernels
 from coorgrasp_rt.mpc import SlsqpReference, SolverFailure, make_solver, true_cone_violation
 
 OFFSETS = ((0.0, 0.0), (0.02, 0.0), (0.0, 0.02), (-0.02, 0.0), (0.0, -0.02))
@@ -119,13 +120,15 @@ def run(json_output: bool = False) -> dict[str, Any]:
         "compared_instances": len(gaps["daqp"]),
         "relaxed_cone_instances": relaxed,
         "failures": failures,
+        "kernels": kernels.BACKEND,
     }
     if json_output:
         print(json.dumps(report, indent=2))
     else:
         print(
             f"MPC on {report['instances']} QPs recorded from {len(runs)} closed-loop dry runs of the default"
-            f" controller (QP solve only; grasp cone facets {facets})"
+            f" controller (QP solve only; grasp cone facets {facets}; per-step arithmetic:"
+            f" {'C kernels' if kernels.BACKEND == 'c' else 'numpy twins, the C kernels are not built'})"
         )
         for name, b in backends.items():
             print(

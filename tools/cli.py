@@ -50,6 +50,7 @@ def print_dryrun_summary(result: dict[str, Any]) -> None:
         print(
             f"  MPC solve              median {s['median']:.2f} ms, p99 {s['p99']:.2f} ms, "
             f"max {s['max']:.2f} ms; fallbacks {result.get('fallbacks', 0)}"
+            + ("" if result.get("kernels", "c") == "c" else "  (numpy arithmetic: the C kernels are not built)")
         )
     if result["pregrasp_collides"]:
         print("  warning: the pre-grasp pose already touched the object (offset too large for this plan)")

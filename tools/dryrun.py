@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from coorgrasp_rt import kernels
 from coorgrasp_rt.controller import GraspSequence, SequenceConfig
 from coorgrasp_rt.guiding import GuidingPath
 from coorgrasp_rt.kinematics import RobotKinematics
@@ -312,6 +313,7 @@ def run_dryrun(cfg: DryRunConfig) -> dict[str, Any]:
         "phase_start_s": outcome.phase_start,
         "rate_hz": cfg.control_rate_hz,
         "solver": cfg.solver,
+        "kernels": kernels.BACKEND,
         "tactile": cfg.tactile,
         "tactile_noise": cfg.tactile_noise,
         "controller_ms": {"median": float(np.median(step_ms)), "max": float(np.max(step_ms))},

@@ -9,7 +9,8 @@ Three ways to solve, same polyhedral inner cone (the K-gon of `build_balance_qp`
     contact count is set up once, updated in place and warm-started from the previous step's active set:
     a typical approach step then takes 2–5 active-set iterations. The controller keeps one
     `BalanceSolver`; `balance_test(..., solver=None)` makes a fresh (cold) one. If DAQP ever fails, the
-    NNLS solve below answers instead (counted in `BalanceSolver.fallbacks`).
+    NNLS solve below answers instead (counted in `BalanceSolver.fallbacks`). G with 2GᵀG, and ‖w̄‖ of
+    the optimum, are one `coorgrasp_rt.kernels` call each (C when built).
   * `nnls_balance_forces`: exact and stateless. Writing each contact force as a non-negative combination
     of the polygon's K edge generators v_k = [1, μ̂ cos φ_k, μ̂ sin φ_k] (φ_k = (2k+1)π/K, the polygon's
     vertices), Σ f_n = Σ λ and the problem becomes the minimum-norm point of a convex hull, min ‖M λ‖²
@@ -37,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import nnls
 
+from coorgrasp_rt import kernels
 from coorgrasp_rt.contact import grasp_matrix_ncm, normalized_wrench
 from coorgrasp_rt.mpc.problems import MU_SIM, build_balance_qp, friction_cone_matrix
 from coorgrasp_rt.mpc.qp import QP, QPSolution
@@ -91,14 +93,15 @@ def balance_test(
         return BalanceResult(math.inf, np.zeros(0), math.inf, None)
     if m == 1:
         return BalanceResult(1.0, np.array([1.0, 0.0, 0.0]), 1.0, None)
-    G = grasp_matrix_ncm(positions, frames)
     if solver is None or isinstance(solver, BalanceSolver):
         start = time.perf_counter()
-        forces = (solver or BalanceSolver()).forces(G, mu, facets)
-        elapsed = time.perf_counter() - start
-        wrench = G @ forces
-        norm = float(np.linalg.norm(normalized_wrench(G, forces)))
-        return BalanceResult(norm, forces, float(wrench @ wrench), None, elapsed)
+        G = np.empty((6, 3 * m))
+        H = np.empty((3 * m, 3 * m))
+        kernels.grasp_matrix(np.ascontiguousarray(positions), np.ascontiguousarray(frames), G, H)  # and 2GᵀG
+        forces = (solver or BalanceSolver()).forces(G, mu, facets, hessian=H)
+        norm, objective = kernels.wrench(G, forces, np.empty(6))
+        return BalanceResult(norm, forces, objective, None, time.perf_counter() - start)
+    G = grasp_matrix_ncm(positions, frames)
     qp = build_balance_qp(positions, frames, mu, facets)
     solution = solver.solve(qp)
     norm = float(np.linalg.norm(normalized_wrench(G, solution.forces)))
@@ -131,12 +134,19 @@ class BalanceSolver:
         self.fallbacks = 0
         self.last_iterations = 0
 
-    def forces(self, G: FloatArray, mu: float = MU_SIM, facets: int = BALANCE_FACETS) -> FloatArray:
-        """The optimal f (3m, Σ f_n = 1) for G (6 × 3m); NNLS answers (and is counted) if DAQP fails."""
+    def forces(
+        self, G: FloatArray, mu: float = MU_SIM, facets: int = BALANCE_FACETS, hessian: FloatArray | None = None
+    ) -> FloatArray:
+        """The optimal f (3m, Σ f_n = 1) for G (6 × 3m); NNLS answers (and is counted) if DAQP fails.
+
+        `hessian`: 2GᵀG when the caller has it already (the balance test gets it with G)."""
         m = G.shape[1] // 3
         key = (m, float(mu), int(facets))
-        H = G.T @ G
-        H += H  # the cost is ½ fᵀ(2GᵀG)f
+        if hessian is None:
+            H = G.T @ G
+            H += H  # the cost is ½ fᵀ(2GᵀG)f
+        else:
+            H = hessian
         try:
             model = self._models.get(key)
             if model is None:

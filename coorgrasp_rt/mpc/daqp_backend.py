@@ -1,18 +1,28 @@
 """DAQP backend of the MPC: a dense dual active-set solver, warm-started from the previous active set.
 
 What: `DaqpSolver.solve(qp)` hands the QP to DAQP (`pip install daqp`, C, dual active-set) as dense
-matrices: rows of A with one unit entry become DAQP's cheap simple bounds, rows with l = u become
-equality constraints, and when the QP's sparsity pattern is the one solved last the previous active
-set is the starting point (`dual_start`), so a step that changes little takes a handful of
-iterations. The returned increments are clipped into their box and the forces re-derived from the
-dynamics rows, as for the OSQP backend. Unsolved problems raise `SolverFailure`.
+matrices. The MPC's QPs (both phases) are first condensed: their dynamics rows say f = f_t + K_s J u
+exactly, so the forces are substituted out and the increments a box pins (the arm's u = 0 in the
+grasping phase, Eq. 18) are dropped, leaving a QP over the free increments alone whose simple bounds
+are the joint box and whose general rows are the force rows (Σ f_n, force box, friction cone) mapped
+through K_s J. The arithmetic of condensing and of expanding the answer back to x = [u; f] (with the
+increments clipped into their box and f = f_t + K_s J u exactly) is `coorgrasp_rt.kernels` (C when
+built). Each condensed shape (pattern × pinned increments) keeps one `daqp.Model`, updated in place
+every step, which starts from the active set it ended with when the previous step had the same shape.
+Any other QP is solved as given (`daqp.solve`): rows of A with one unit entry become DAQP's cheap
+simple bounds, rows with l = u equality constraints, warm-started from the previous active set while
+the pattern repeats. Unsolved problems raise `SolverFailure`.
 
 Why: the MPC's QPs are small (≤ 22 increments, ≤ 8 contacts, a few hundred rows) and badly
 conditioned (K_s J ≈ 2000 N/rad against joint weights ≈ 1). ADMM (OSQP) needs thousands of
 iterations on the worst grasp steps; an active-set method factorises the active constraints exactly,
-so its cost depends on how many constraints change, not on the conditioning. tools/bench_mpc.py
-measures both side by side. The grasp Hessian is singular on the forces (‖G f‖² has rank ≤ 6);
-DAQP's automatic proximal regularisation (`eps_prox < 0`) handles that.
+so its cost depends on how many constraints change, not on the conditioning. Most of a DAQP call is
+its setup, which grows with rows × variables²: condensing takes a grasp step from 22 + 3m variables
+to the 16 finger joints, and the Hessian, positive definite on the increments, needs no proximal
+regularisation. The rest of a step was numpy glue (dozens of calls at microseconds each), hence the
+kernels. tools/bench_mpc.py measures it against OSQP and the SLSQP reference side by side. For QPs
+that are not condensed the Hessian may be singular (‖G f‖² has rank ≤ 6 on the forces); DAQP's
+automatic proximal regularisation (`eps_prox < 0`) handles that.
 """
 
 from __future__ import annotations
@@ -26,13 +36,15 @@ import daqp
 import numpy as np
 from numpy.typing import NDArray
 
+from coorgrasp_rt import kernels
 from coorgrasp_rt.mpc.qp import QP, QPSolution, SolverFailure
 
 FloatArray = NDArray[np.float64]
 
 SENSE_INEQUALITY = 0
-SENSE_ACTIVE = 1
-SENSE_EQUALITY = 5  # active + immutable
+SENSE_ACTIVE = 1  # active at its upper bound
+SENSE_ACTIVE_LOWER = 3  # active + lower (DAQP's duals are negative there)
+SENSE_EQUALITY = np.int32(5)  # active + immutable
 EXIT_OPTIMAL = 1
 EXIT_SOFT_OPTIMAL = 2
 EXIT_TEXT = {
@@ -103,6 +115,76 @@ def _analyse(qp: QP) -> _Layout:
     )
 
 
+@dataclass(frozen=True)
+class _Condensed:
+    """Where a condensable QP keeps its parts (one per pattern): x = [u (n); f (3m)], rows
+    [dynamics f − K_s J u = f_t; joint box (identity on u); force rows on f alone, to the end]."""
+
+    n: int
+    dynamics: slice
+    joint_box: slice
+    force_rows: slice
+
+
+class _Workspace:
+    """One condensed problem shape (pattern × pinned increments): its index arrays, the arrays the
+    kernels fill in place each step, and the DAQP model that keeps its factorisation and active set."""
+
+    def __init__(self, free_mask: NDArray[np.bool_], n_vars: int, n_force_rows: int) -> None:
+        self.free = np.flatnonzero(free_mask).astype(np.int64)
+        self.fixed = np.flatnonzero(~free_mask).astype(np.int64)
+        nf = self.free.size
+        self.H = np.zeros((nf, nf))
+        self.g = np.zeros(nf)
+        self.A = np.zeros((n_force_rows, nf))
+        self.upper = np.zeros(nf + n_force_rows)
+        self.lower = np.zeros(nf + n_force_rows)
+        self.n_vars = n_vars
+        self.model: daqp.Model | None = None
+        self.signature: int | None = None  # the equality rows `model` was set up with
+
+    def cold_sense(self) -> NDArray[np.int32]:
+        sense = (self.upper <= self.lower).astype(np.int32)
+        sense *= SENSE_EQUALITY
+        return sense
+
+
+def _condensable(qp: QP) -> _Condensed | None:
+    """The condensing layout of `qp`, or None if it does not have the MPC builders' structure.
+
+    Checked on the structural pattern and on this QP's values: the joint box is the identity on u,
+    the dynamics rows carry the identity on f, the remaining rows (contiguous, last) touch f only,
+    and P has no u–f cross terms. Every QP of a pattern comes from the same builder, so the check
+    runs once per pattern.
+    """
+    if not (qp.has_block("dynamics") and qp.has_block("joint_box")):
+        return None
+    n, m = qp.layout.n_joints, qp.layout.n_contacts
+    dyn, box = qp.block("dynamics").rows, qp.block("joint_box").rows
+    n_rows = qp.A_dense.shape[0]
+    if (dyn.start, dyn.stop, box.start, box.stop) != (0, 3 * m, 3 * m, 3 * m + n):
+        return None
+    tail = slice(box.stop, n_rows)
+    A, P = qp.A_dense, qp.P_dense
+    pattern = qp.A.toarray() != 0.0 if qp.A_pattern is None else _mask(qp)
+    ok = (
+        np.array_equal(A[box, :n], np.eye(n))
+        and not pattern[box, n:].any()
+        and np.array_equal(A[dyn, n:], np.eye(3 * m))
+        and not pattern[tail, :n].any()
+        and not P[:n, n:].any()
+    )
+    return _Condensed(n, dyn, box, tail) if ok else None
+
+
+def _mask(qp: QP) -> NDArray[np.bool_]:
+    pattern = qp.A_pattern
+    assert pattern is not None
+    mask = np.zeros(pattern.shape, dtype=bool)
+    mask[pattern.rows, np.repeat(np.arange(pattern.shape[1]), np.diff(pattern.indptr))] = True
+    return mask
+
+
 class DaqpSolver:
     """A DAQP solver for one phase's QPs (make one per phase), warm-started while the pattern repeats.
 
@@ -113,21 +195,24 @@ class DaqpSolver:
 
     def __init__(self, **settings: Any) -> None:
         self.settings = {**DEFAULT_SETTINGS, **settings}
-        self._layouts: dict[tuple[object, ...], _Layout] = {}
+        self._layouts: dict[tuple[object, ...], _Layout | _Condensed] = {}
+        self._workspaces: dict[tuple[object, ...], _Workspace] = {}
+        self._warm_workspace: _Workspace | None = None
         self._pattern: tuple[object, ...] | None = None
-        self._active: NDArray[np.bool_] | None = None
+        self._warm_sense: NDArray[np.int32] | None = None
         self.setups = 0
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from an empty active set)."""
         self._pattern = None
-        self._active = None
+        self._warm_sense = None
+        self._warm_workspace = None
 
-    def _layout(self, qp: QP) -> tuple[tuple[object, ...] | None, _Layout]:
+    def _layout(self, qp: QP) -> tuple[tuple[object, ...] | None, _Layout | _Condensed]:
         key = (*qp.pattern, qp.A_dense.shape) if qp.pattern else None
         layout = self._layouts.get(key) if key is not None else None
         if layout is None:
-            layout = _analyse(qp)
+            layout = _condensable(qp) or _analyse(qp)
             if key is not None:
                 if len(self._layouts) > 64:
                     self._layouts.clear()
@@ -138,6 +223,123 @@ class DaqpSolver:
         """Solve `qp`; raise SolverFailure unless DAQP reports it optimal."""
         start = time.perf_counter()
         key, layout = self._layout(qp)
+        if isinstance(layout, _Condensed):
+            return self._solve_condensed(qp, key, layout, start)
+        return self._solve_general(qp, key, layout, start)
+
+    def _daqp(
+        self,
+        qp: QP,
+        key: tuple[object, ...] | None,
+        problem: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
+    ) -> tuple[FloatArray, int, dict[str, Any], bool]:
+        """One DAQP call, from the previous active set when `key` is the pattern solved last."""
+        H, f, A, upper, lower = problem
+        equality = upper <= lower
+        warm = key is not None and key == self._pattern and self._warm_sense is not None
+        if warm:  # each constraint starts on the side it ended on last time
+            sense = np.where(equality, SENSE_EQUALITY, self._warm_sense)
+        else:
+            sense = equality.astype(np.int32)
+            sense *= SENSE_EQUALITY
+            self.setups += 1
+        try:
+            x, _fval, exitflag, info = daqp.solve(H, f, A, upper, lower, sense, **self.settings)
+            if warm and (int(exitflag) not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL) or not math.isfinite(float(x.sum()))):
+                # the previous active set may not suit this QP (e.g. overdetermined): start cold
+                sense = equality.astype(np.int32)
+                sense *= SENSE_EQUALITY
+                x, _fval, exitflag, info = daqp.solve(H, f, A, upper, lower, sense, **self.settings)
+                warm = False
+        except (ValueError, TypeError) as exc:
+            self.reset()
+            raise SolverFailure(qp.kind, "setup error", None, str(exc)) from exc
+        exitflag = int(exitflag)
+        x = np.asarray(x, dtype=np.float64)
+        if exitflag not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL) or not math.isfinite(float(x.sum())):  # NaN/inf anywhere
+            self.reset()
+            raise SolverFailure(qp.kind, EXIT_TEXT.get(exitflag, f"exit flag {exitflag}"), exitflag)
+        lam = np.asarray(info["lam"])
+        warm_sense = (lam != 0.0).astype(np.int32)
+        warm_sense[lam < 0.0] = SENSE_ACTIVE_LOWER
+        self._warm_sense = warm_sense
+        self._pattern = key
+        return x, exitflag, info, warm
+
+    def _solve_condensed(self, qp: QP, key: tuple[object, ...] | None, c: _Condensed, start: float) -> QPSolution:
+        # the arithmetic is in coorgrasp_rt.kernels (C when built): condense → DAQP → expand
+        n = c.n
+        P, q, A, lower_rows, upper_rows = qp.P_dense, qp.q, qp.A_dense, qp.l, qp.u
+        box = c.joint_box
+        free_mask = lower_rows[box] < upper_rows[box]
+        ws_key = (key, free_mask.tobytes())
+        ws = self._workspaces.get(ws_key)
+        if ws is None:
+            if len(self._workspaces) > 64:
+                self._workspaces.clear()
+            ws = self._workspaces[ws_key] = _Workspace(free_mask, P.shape[0], A.shape[0] - c.force_rows.start)
+        try:
+            signature = kernels.condense(
+                P, q, A, lower_rows, upper_rows, n, ws.free, ws.fixed, ws.H, ws.g, ws.A, ws.upper, ws.lower
+            )
+        except ValueError:  # not float64 / not contiguous: a QP the builders did not make
+            return self._solve_general(qp, None, _analyse(qp), start)
+        warm = key is not None and ws is self._warm_workspace and ws.signature == signature
+        x_free, exitflag, info = self._model_solve(qp, ws, signature, warm)
+        if warm and exitflag not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL):
+            warm = False  # the previous active set may not suit this QP (e.g. overdetermined): start cold
+            x_free, exitflag, info = self._model_solve(qp, ws, signature, warm)
+        x = np.empty(ws.n_vars)
+        objective = math.nan
+        if exitflag in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL):
+            objective = kernels.expand(x_free, ws.free, ws.fixed, A, lower_rows, upper_rows, P, q, qp.constant, n, x)
+        if not math.isfinite(objective):  # not solved, or NaN/inf in the answer
+            ws.model = None
+            self._warm_workspace = None
+            status = EXIT_TEXT.get(exitflag, f"exit flag {exitflag}") if exitflag < 1 else "non-finite solution"
+            raise SolverFailure(qp.kind, status, exitflag)
+        self._warm_workspace = ws
+        if not warm:
+            self.setups += 1
+        return QPSolution(
+            x=x,
+            increments=x[:n],
+            forces=x[n:],
+            objective=objective,
+            status="solved" if exitflag == EXIT_OPTIMAL else "solved (soft constraints relaxed)",
+            iterations=int(info["iterations"]),
+            solve_time=time.perf_counter() - start,
+            setup=not warm,
+        )
+
+    def _model_solve(
+        self, qp: QP, ws: _Workspace, signature: int, warm: bool
+    ) -> tuple[FloatArray, int, dict[str, Any]]:
+        """Solve the workspace's condensed QP on its DAQP model: from the model's own last active set
+        when `warm`, else from the equality rows alone (a new model the first time)."""
+        try:
+            if ws.model is None:
+                ws.model = daqp.Model()
+                ws.model.settings = self.settings
+                status = ws.model.setup(ws.H, ws.g, ws.A, ws.upper, ws.lower, ws.cold_sense())[0]
+            elif warm:
+                status = ws.model.update(H=ws.H, f=ws.g, A=ws.A, bupper=ws.upper, blower=ws.lower)
+            else:
+                status = ws.model.update(
+                    H=ws.H, f=ws.g, A=ws.A, bupper=ws.upper, blower=ws.lower, sense=ws.cold_sense()
+                )
+            ws.signature = signature
+            if status < 0:
+                ws.model = None
+                raise SolverFailure(qp.kind, "setup error", int(status), "DAQP could not factorise the QP")
+            x, _fval, exitflag, info = ws.model.solve()
+        except (ValueError, TypeError) as exc:
+            ws.model = None
+            self._warm_workspace = None
+            raise SolverFailure(qp.kind, "setup error", None, str(exc)) from exc
+        return np.asarray(x, dtype=np.float64), int(exitflag), info
+
+    def _solve_general(self, qp: QP, key: tuple[object, ...] | None, layout: _Layout, start: float) -> QPSolution:
         H = qp.P_dense
         n_vars = H.shape[0]
         A_general = qp.A_dense[layout.general]
@@ -146,32 +348,9 @@ class DaqpSolver:
         upper = np.append(qp.u, np.inf)[rows]
         lower *= layout.ext_scale
         upper *= layout.ext_scale
-        equality = upper <= lower
-        sense = equality.astype(np.int32)
-        sense *= SENSE_EQUALITY
-        warm = key is not None and key == self._pattern and self._active is not None
-        if warm:
-            sense[self._active & ~equality] = SENSE_ACTIVE
-        else:
-            self.setups += 1
         f = np.asarray(qp.q, dtype=np.float64)
-        try:
-            x, _fval, exitflag, info = daqp.solve(H, f, A_general, upper, lower, sense, **self.settings)
-            if warm and int(exitflag) not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL):
-                # the previous active set may not suit this QP (e.g. overdetermined): start cold
-                sense[sense == SENSE_ACTIVE] = SENSE_INEQUALITY
-                x, _fval, exitflag, info = daqp.solve(H, f, A_general, upper, lower, sense, **self.settings)
-                warm = False
-        except (ValueError, TypeError) as exc:
-            self.reset()
-            raise SolverFailure(qp.kind, "setup error", None, str(exc)) from exc
-        exitflag = int(exitflag)
-        x = np.array(x, dtype=np.float64)
-        if exitflag not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL) or not math.isfinite(float(x.sum())):  # NaN/inf anywhere
-            self.reset()
-            raise SolverFailure(qp.kind, EXIT_TEXT.get(exitflag, f"exit flag {exitflag}"), exitflag)
-        self._active = np.asarray(info["lam"]) != 0.0
-        self._pattern = key
+        x, exitflag, info, warm = self._daqp(qp, key, (H, f, A_general, upper, lower))
+        x = x.copy()
         # clip into the simple bounds (DAQP meets them to its tolerance) and make the forces the
         # dynamics rows' prediction for the clipped increments (f = f_t + K_s J u exactly)
         box = layout.box_vars

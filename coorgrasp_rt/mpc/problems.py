@@ -380,11 +380,13 @@ def _row_layout(n: int, m: int, with_dynamics: bool, with_joints: bool, facets: 
         out[name] = slice(cursor, cursor + count)
         cursor += count
 
+    # rows on u first (dynamics, joint box), then the rows on f alone, contiguous: the DAQP backend
+    # condenses f = f_t + K_s J u out of the QP and maps that tail of A through K_s J in one product
     if with_dynamics:
         take("dynamics", 3 * m)
-    take("force_sum", 1 if m else 0)
     if with_joints:
         take("joint_box", n)
+    take("force_sum", 1 if m else 0)
     take("force_box", 3 * m)
     if facets:
         take("friction_cone", facets * m)
