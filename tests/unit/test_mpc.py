@@ -349,6 +349,34 @@ def test_daqp_warm_start_follows_a_closed_loop_sequence_exactly() -> None:
     assert warm.setups == 1
 
 
+def test_daqp_warm_start_resolves_a_repeated_step_in_one_iteration() -> None:
+    """The condensed QPs keep their DAQP model between steps: the same step again starts at its optimum."""
+    rng = np.random.default_rng(12)
+    for qp in (build_grasp_qp(grasp_inputs(rng, 3, facets=32)), build_approach_qp(approach_inputs(rng, 3))):
+        solver = DaqpSolver()
+        first, again = solver.solve(qp), solver.solve(qp)
+        assert first.setup and not again.setup
+        assert again.iterations <= 1 < first.iterations
+        np.testing.assert_allclose(again.x, first.x, atol=1e-9)
+
+
+def test_daqp_warm_start_keeps_the_side_of_each_active_bound() -> None:
+    """QPs DAQP takes as given (no dynamics rows: here the balance QP) warm-start from the previous active set,
+    each constraint on the side it ended on: rows active at their lower bound start there, not at the upper."""
+    rng = np.random.default_rng(13)
+    warm = DaqpSolver()
+    positions, frames = _contacts(rng, 4)
+    same = build_balance_qp(positions, frames, 0.3, 16)
+    first, again = warm.solve(same), warm.solve(same)
+    assert first.iterations > 10 and again.iterations <= 3  # from the wrong side it takes 10
+    for step in range(5):
+        qp = build_balance_qp(positions + 0.002 * step, frames, 0.3, 16)
+        hot, cold = warm.solve(qp), DaqpSolver().solve(qp)
+        assert not hot.setup
+        np.testing.assert_allclose(hot.x, cold.x, atol=1e-7)
+        assert hot.objective == pytest.approx(cold.objective, rel=1e-7, abs=1e-10)
+
+
 def test_daqp_reads_scaled_single_variable_rows_as_bounds() -> None:
     """A row a·x_j with a ≠ 1 is a bound l/a ≤ x_j ≤ u/a; a second row on the same variable stays a row."""
     from coorgrasp_rt.mpc.qp import ConstraintBlock, VariableLayout
