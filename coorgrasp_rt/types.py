@@ -24,18 +24,24 @@ def frozen_array(value: ArrayLike, shape: tuple[int | None, ...], name: str) -> 
 
     An array that is already read-only float64 and owns its memory is returned as is (nothing else can
     write to it), so frozen values pass between frozen dataclasses without copies; anything else is copied.
+    (Written for speed: the simulated devices make tens of thousands of these per dry run.)
     """
-    if isinstance(value, np.ndarray) and value.dtype == np.float64 and not value.flags.writeable and value.base is None:
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and not value.flags.writeable and value.base is None:
         array = value
     else:
-        array = np.array(value, dtype=np.float64, copy=True)
-    if array.ndim != len(shape) or any(
-        want is not None and have != want for have, want in zip(array.shape, shape, strict=True)
-    ):
-        raise ValueError(f"{name}: expected shape {shape}, got {array.shape}")
+        array = np.array(value, dtype=np.float64)
+    have = array.shape
+    if len(have) != len(shape):
+        raise ValueError(f"{name}: expected shape {shape}, got {have}")
+    for size, want in zip(have, shape):  # noqa: B905 (lengths checked above)
+        if want is not None and size != want:
+            raise ValueError(f"{name}: expected shape {shape}, got {have}")
     if array.flags.writeable:
         array.setflags(write=False)
     return array
+
+
+_FLOAT64 = np.dtype(np.float64)
 
 
 class Phase(enum.Enum):

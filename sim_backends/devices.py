@@ -30,6 +30,11 @@ class _SimJointGroup(LifecycleDevice):
         self.name = name
         self.joint_names = tuple(joint_names)
         self.index = np.array([world.joint_names.index(j) for j in self.joint_names])
+        # the group's slices of the world's arrays, looked up once (read and write run every servo tick)
+        self._qpos_index = world.qpos_index[self.index]
+        self._dof_index = world.dof_index[self.index]
+        self._lower = world.lower[self.index]
+        self._upper = world.upper[self.index]
         self.lifecycle = Lifecycle(name)
 
     def read(self, time: float):
@@ -38,8 +43,8 @@ class _SimJointGroup(LifecycleDevice):
         return self.state_type(
             time=time,
             names=self.joint_names,
-            position=w.joint_positions()[self.index],
-            velocity=w.joint_velocities()[self.index],
+            position=w.data.qpos[self._qpos_index],
+            velocity=w.data.qvel[self._dof_index],
             effort=w.joint_efforts()[self.index],
         )
 
@@ -47,7 +52,7 @@ class _SimJointGroup(LifecycleDevice):
         self.lifecycle.require(LifecycleState.ACTIVE)
         if command.names != self.joint_names:
             raise DeviceFault(self.name, f"command joints {command.names} do not match {self.joint_names}")
-        q = np.clip(command.position, self.world.lower[self.index], self.world.upper[self.index])
+        q = np.minimum(np.maximum(command.position, self._lower), self._upper)  # finite (JointCommand checks)
         self.world.set_command(self.index, q)
 
     def hold(self, time: float) -> None:

@@ -85,6 +85,8 @@ class SimWorld:
                 hand_bodies.add(body)
         self.hand_bodies = frozenset(hand_bodies)
         self.pad_geoms = {self.model.geom(self.prefix + pad_geom_name(f)).id: f for f in self.hand.pads}
+        self._body_names = [self.model.body(b).name for b in range(self.model.nbody)]  # named access is slow
+        self._geom_names = [self.model.geom(g).name for g in range(self.model.ngeom)]
         self._force6 = np.zeros(6)
         if object_xy is not None:
             self.place_object(object_xy)
@@ -211,8 +213,8 @@ class SimWorld:
                 force_world = -force_world
             out.append(
                 GroundTruthContact(
-                    link=model.body(body).name,
-                    geom=model.geom(other).name,
+                    link=self._body_names[body],
+                    geom=self._geom_names[other],
                     position=con.pos.copy(),
                     normal=normal,
                     force_world=force_world,
