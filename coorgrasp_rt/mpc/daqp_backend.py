@@ -331,7 +331,9 @@ class DaqpSolver:
             ws.signature = signature
             if status < 0:
                 ws.model = None
-                raise SolverFailure(qp.kind, "setup error", int(status), "DAQP could not factorise the QP")
+                self._warm_workspace = None
+                text = EXIT_TEXT.get(int(status), "setup error")
+                raise SolverFailure(qp.kind, text, int(status), "DAQP rejected the condensed QP in its setup")
             x, _fval, exitflag, info = ws.model.solve()
         except (ValueError, TypeError) as exc:
             ws.model = None
