@@ -18,7 +18,7 @@ conditioned (K_s J ≈ 2000 N/rad against joint weights ≈ 1). ADMM (OSQP) need
 iterations on the worst grasp steps; an active-set method factorises the active constraints exactly,
 so its cost depends on how many constraints change, not on the conditioning. Most of a DAQP call is
 its setup, which grows with rows × variables²: condensing takes a grasp step from 22 + 3m variables
-to the 16 finger joints, and the Hessian, positive definite on the increments, needs no proximal
+to the hand joints (16 on the LEAP), and the Hessian, positive definite on the increments, needs no proximal
 regularisation. The rest of a step was numpy glue (dozens of calls at microseconds each), hence the
 kernels. tools/bench_mpc.py measures it against OSQP and the SLSQP reference side by side. For QPs
 that are not condensed the Hessian may be singular (‖G f‖² has rank ≤ 6 on the forces); DAQP's
