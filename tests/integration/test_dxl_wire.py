@@ -42,15 +42,33 @@ def bus(sim):
     assert emulator.stats["handler_errors"] == 0
 
 
+class SharedProcessPortHandler(dynamixel_sdk.PortHandler):
+    """The SDK's port handler, waiting at least 200 ms for a reply instead of its ≈ 34 ms.
+
+    Here the emulator answers from a thread of this same process, which shares the GIL with the SDK's busy
+    wait and with the physics thread; a real bus (or `sim serve`, its own process) answers in its own time.
+    A reply that never comes still fails the test, 200 ms later."""
+
+    FLOOR_MS = 200.0
+
+    def setPacketTimeout(self, packet_length):  # noqa: N802 (the SDK's name)
+        super().setPacketTimeout(packet_length)
+        self.packet_timeout = max(self.packet_timeout, self.FLOOR_MS)
+
+    def setPacketTimeoutMillis(self, msec):  # noqa: N802
+        super().setPacketTimeoutMillis(max(msec, self.FLOOR_MS))
+
+
 @pytest.fixture
 def sdk_port(bus):
     # The unmodified SDK waits for a reply by polling the port in a loop that never sleeps, holding the GIL;
     # the emulator thread in this same process then only runs at each GIL switch (5 ms by default), and a
     # loaded machine made single pings overrun the SDK's 34 ms packet timeout. A short switch interval lets
-    # the emulator answer at once. (Our LeapHand driver's port handler waits without spinning.)
+    # the emulator answer at once, and the port waits longer (a CI run on 2026-12-18 still timed out a write
+    # with the switch interval alone). (Our LeapHand driver's port handler waits without spinning.)
     interval = sys.getswitchinterval()
     sys.setswitchinterval(1e-4)
-    port = dynamixel_sdk.PortHandler(bus.port)
+    port = SharedProcessPortHandler(bus.port)
     assert port.openPort()
     assert port.setBaudRate(4_000_000)  # termios calls on a pty: accepted, no effect
     try:
