@@ -53,8 +53,16 @@ def test_fault_stops_the_run_and_names_the_device(fault, tmp_path):
 
 
 def test_garbage_datagrams_are_ridden_out(tmp_path):
-    result = run_wire_dryrun(fault=parse_fault("tac3d-garbage@1.0"), log=tmp_path / "g.mcap")
-    assert result["fault"] is None and result["success"]
+    # Garbage on the Tac3D socket must not end the run. A run that another device ends (a genuine stall of
+    # the two-process set-up on a loaded machine, e.g. "ur5e: stream stalled … 85 ms" in one CI run) says
+    # nothing about the garbage: it gets one more attempt, as above. A Tac3D fault is never retried.
+    spurious = []
+    for attempt in range(2):
+        result = run_wire_dryrun(fault=parse_fault("tac3d-garbage@1.0"), log=tmp_path / f"g{attempt}.mcap")
+        if result["fault"] is None or "tac3d" in result["fault"]:
+            break
+        spurious.append(result["fault"])
+    assert result["fault"] is None and result["success"], (result["fault"], spurious)
 
 
 def test_fault_spec_validation():
