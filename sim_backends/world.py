@@ -78,15 +78,12 @@ class SimWorld:
         object_joint = self.model.joint("object_free")
         self.object_qpos = object_joint.qposadr[0]
         self.object_dof = object_joint.dofadr[0]
-        hand_bodies = {self.model.body(self.prefix + self.hand.palm_body).id}
-        for body in range(self.model.nbody):
-            name = self.model.body(body).name
-            if name.startswith(self.prefix):
-                hand_bodies.add(body)
-        self.hand_bodies = frozenset(hand_bodies)
-        self.pad_geoms = {self.model.geom(self.prefix + pad_geom_name(f)).id: f for f in self.hand.pads}
         self._body_names = [self.model.body(b).name for b in range(self.model.nbody)]  # named access is slow
         self._geom_names = [self.model.geom(g).name for g in range(self.model.ngeom)]
+        hand_bodies = {self.model.body(self.prefix + self.hand.palm_body).id}
+        hand_bodies.update(b for b, name in enumerate(self._body_names) if name.startswith(self.prefix))
+        self.hand_bodies = frozenset(hand_bodies)
+        self.pad_geoms = {self.model.geom(self.prefix + pad_geom_name(f)).id: f for f in self.hand.pads}
         self._force6 = np.zeros(6)
         if object_xy is not None:
             self.place_object(object_xy)

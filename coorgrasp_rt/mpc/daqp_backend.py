@@ -166,7 +166,9 @@ def _condensable(qp: QP) -> _Condensed | None:
         return None
     tail = slice(box.stop, n_rows)
     A, P = qp.A_dense, qp.P_dense
-    pattern = qp.A.toarray() != 0.0 if qp.A_pattern is None else _mask(qp)
+    structure = qp.A.tocsc()  # assembled at the QP's structural pattern when it has one (zeros included)
+    pattern = np.zeros(structure.shape, dtype=bool)
+    pattern[structure.indices, np.repeat(np.arange(structure.shape[1]), np.diff(structure.indptr))] = True
     ok = (
         np.array_equal(A[box, :n], np.eye(n))
         and not pattern[box, n:].any()
@@ -175,14 +177,6 @@ def _condensable(qp: QP) -> _Condensed | None:
         and not P[:n, n:].any()
     )
     return _Condensed(n, dyn, box, tail) if ok else None
-
-
-def _mask(qp: QP) -> NDArray[np.bool_]:
-    pattern = qp.A_pattern
-    assert pattern is not None
-    mask = np.zeros(pattern.shape, dtype=bool)
-    mask[pattern.rows, np.repeat(np.arange(pattern.shape[1]), np.diff(pattern.indptr))] = True
-    return mask
 
 
 class DaqpSolver:
@@ -286,7 +280,7 @@ class DaqpSolver:
             return self._solve_general(qp, None, _analyse(qp), start)
         warm = key is not None and ws is self._warm_workspace and ws.signature == signature
         x_free, exitflag, info = self._model_solve(qp, ws, signature, warm)
-        if warm and exitflag not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL):
+        if warm and (exitflag not in (EXIT_OPTIMAL, EXIT_SOFT_OPTIMAL) or not math.isfinite(float(x_free.sum()))):
             warm = False  # the previous active set may not suit this QP (e.g. overdetermined): start cold
             x_free, exitflag, info = self._model_solve(qp, ws, signature, warm)
         x = np.empty(ws.n_vars)

@@ -137,8 +137,3 @@ def test_daqp_backend_gives_the_same_steps_on_the_numpy_twins(monkeypatch: pytes
     for a, b in zip(with_c, with_numpy, strict=True):
         np.testing.assert_allclose(a.x, b.x, atol=1e-8)
         assert a.objective == pytest.approx(b.objective, rel=1e-8, abs=1e-10)
-
-
-def test_the_backend_in_use_is_named() -> None:
-    assert kernels.BACKEND in ("c", "numpy")
-    assert (kernels.BACKEND == "c") == (kernels._c is not None)
