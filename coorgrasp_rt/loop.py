@@ -48,6 +48,7 @@ class LoopOutcome:
     step_ms: list[float] = field(default_factory=list)
     phase_start: dict[str, float] = field(default_factory=dict)
     deadline_misses: int = 0
+    record_ms: list[float] = field(default_factory=list)  # per control period: time spent handing records to the log
     grasp: GraspOutcome | None = None  # held / slipped / dropped, told from touch (None: never lifted)
 
 
@@ -68,6 +69,27 @@ def state_message(state: JointState) -> dict:
         "velocity": state.velocity.tolist(),
         "effort": state.effort.tolist(),
     }
+
+
+class _TimedRecorder:
+    """The loop's recorder, with the time its `record` calls take summed until `lap()`: what logging (file and
+    live server) costs the control thread each period, reported beside the deadline misses."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+        self.spent_s = 0.0
+
+    def record(self, topic: str, time: float, message: dict) -> None:
+        started = wall.perf_counter()
+        try:
+            self.recorder.record(topic, time, message)
+        finally:
+            self.spent_s += wall.perf_counter() - started
+
+    def lap(self) -> float:
+        """Milliseconds spent since the last lap."""
+        spent, self.spent_s = self.spent_s, 0.0
+        return spent * 1e3
 
 
 class ControlLoop:
@@ -92,7 +114,7 @@ class ControlLoop:
         self.clock = clock
         self.controller = controller
         self.limits = limits
-        self.recorder = recorder
+        self.recorder = _TimedRecorder(recorder)
         self.config = config or LoopConfig()
         self.safety = safety or SafetyLimits()
         self.realtime = realtime
@@ -207,6 +229,7 @@ class ControlLoop:
                         self._record_state(tick_time, arm_state, self.hand.read(tick_time))
                         next_log = max(next_log + log_dt, tick_time + 0.5 * log_dt)
                 q_cmd = q_next
+                outcome.record_ms.append(self.recorder.lap())
                 deadline = time + control_dt
                 time = deadline
                 if self.realtime:

@@ -57,18 +57,9 @@ from numpy.typing import ArrayLike
 
 from coorgrasp_rt.tactile_frame import N_MARKERS, PadGeometry, TactileFrame
 from coorgrasp_rt.types import FloatArray, frozen_array
+from sim_backends.vector import cross_rows
 
 T = TypeVar("T")
-
-
-def _cross_rows(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Row-wise a × b of two (n, 3) arrays: np.cross's products and differences (bit for bit), a third of
-    its cost for the 400 markers of every synthesised frame (np.cross moves axes around first)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
 
 
 @dataclass(frozen=True)
@@ -337,7 +328,7 @@ class Tac3DModel:
             normals=normals,
             forces=forces,
             resultant_force=forces.sum(axis=0),
-            resultant_moment=_cross_rows(positions, forces).sum(axis=0),
+            resultant_moment=cross_rows(positions, forces).sum(axis=0),
         )
 
     def poll(self, time: float, loads: Sequence[LoadLike] = ()) -> list[TactileFrame]:

@@ -32,13 +32,7 @@ from robot_description.models import (
 )
 from robot_description.workspace import object_half_height
 from sim_backends.scene import OBJECT_BODY, OBJECT_GEOM, SceneKey, scene_model
-
-
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b of two 3-vectors: np.cross's products and differences (bit for bit) without its axis handling."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+from sim_backends.vector import cross_rows
 
 
 @dataclass(frozen=True)
@@ -87,6 +81,7 @@ class SimWorld:
         self._tendon_groups = {
             int(a): np.flatnonzero(self.actuator_index == a) for a in np.unique(self.actuator_index[tendon])
         }
+        self._routing: dict[bytes, tuple] = {}  # set_command's joints → (direct joints, their actuators, tendons)
         self._target = np.zeros(len(self.joint_names))
         gain2 = self.actuator_coef**2
         self.kp = self.model.actuator_gainprm[self.actuator_index, 0].copy() * gain2
@@ -192,11 +187,17 @@ class SimWorld:
             return
         index = np.arange(len(self.joint_names))[index]
         self._target[index] = q_d
-        direct = index[~self.coupled[index]]
-        self.data.ctrl[self.actuator_index[direct]] = self._target[direct]
-        for act, members in self._tendon_groups.items():
-            if np.isin(members, index).any():
-                self.data.ctrl[act] = float(self.actuator_coef[members] @ self._target[members])
+        key = index.tobytes()
+        routing = self._routing.get(key)
+        if routing is None:  # devices command the same joints every tick: route them once
+            given = set(index.tolist())
+            direct = index[~self.coupled[index]]
+            groups = [(a, m) for a, m in self._tendon_groups.items() if given.intersection(m.tolist())]
+            routing = self._routing[key] = (direct, self.actuator_index[direct], groups)
+        direct, direct_actuators, groups = routing
+        self.data.ctrl[direct_actuators] = self._target[direct]
+        for act, members in groups:
+            self.data.ctrl[act] = float(self.actuator_coef[members] @ self._target[members])
 
     def command(self) -> FloatArray:
         out = self.data.ctrl[self.actuator_index].copy()
@@ -226,8 +227,8 @@ class SimWorld:
         ncon = self.data.ncon
         if ncon == 0:
             return out
-        # The study logs this every 5 ms: contacts are picked with array views and the 3-vector cross products
-        # written out (`_cross3`, the same arithmetic as np.cross at a tenth of its cost).
+        # The study logs this every 5 ms from the lift on: contacts are picked with array views, each body's
+        # velocity is taken once, and the relative velocities of all contacts are computed in one batch.
         wanted = {self._body_ids[name]: name for name in bodies}
         geoms = self.data.contact.geom[:ncon]
         first_is_object = self._is_object_geom[geoms[:, 0]]
@@ -238,21 +239,22 @@ class SimWorld:
             return out
         object_v = np.zeros(6)
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, self.object_body, object_v, 0)
-        object_origin = self.data.xpos[self.object_body]
-        positions, frames = self.data.contact.pos, self.data.contact.frame
         velocities: dict[int, np.ndarray] = {}
-        for i, body in touching:
-            velocity = velocities.get(body)
-            if velocity is None:
-                velocity = velocities[body] = np.zeros(6)
-                mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, body, velocity, 0)
-            point = positions[i]
-            v_object = object_v[3:] + _cross3(object_v[:3], point - object_origin)
-            v_body = velocity[3:] + _cross3(velocity[:3], point - self.data.xpos[body])
-            relative = v_object - v_body
-            normal = frames[i, :3]
-            tangential = relative - normal * float(relative @ normal)
-            out[wanted[body]] = max(out[wanted[body]], float(np.linalg.norm(tangential)))
+        for _, body in touching:
+            if body not in velocities:
+                velocities[body] = np.zeros(6)
+                mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, body, velocities[body], 0)
+        rows = [i for i, _ in touching]
+        body_ids = [body for _, body in touching]
+        points = self.data.contact.pos[rows]
+        normals = self.data.contact.frame[rows, :3]
+        body_v = np.array([velocities[b] for b in body_ids])
+        v_object = object_v[3:] + cross_rows(object_v[:3], points - self.data.xpos[self.object_body])
+        v_body = body_v[:, 3:] + cross_rows(body_v[:, :3], points - self.data.xpos[body_ids])
+        relative = v_object - v_body
+        tangential = relative - normals * (relative * normals).sum(axis=1, keepdims=True)
+        for body, speed in zip(body_ids, np.sqrt((tangential * tangential).sum(axis=1)).tolist(), strict=True):
+            out[wanted[body]] = max(out[wanted[body]], speed)
         return out
 
     def object_pose(self) -> Pose:
@@ -261,38 +263,41 @@ class SimWorld:
 
     def hand_object_contacts(self) -> list[GroundTruthContact]:
         """Every active hand–object contact with the force the hand applies on the object."""
-        out = []
+        out: list[GroundTruthContact] = []
         model, data = self.model, self.data
-        for i in range(data.ncon):
-            con = data.contact[i]
-            g1, g2 = con.geom[0], con.geom[1]
-            if g1 in self.object_geoms:
-                other = g2
-            elif g2 in self.object_geoms:
-                other = g1
-            else:
+        ncon = data.ncon
+        if ncon == 0:
+            return out
+        # Logged every 20 ms and read by the simulated sensors: contacts are picked from the contact arrays
+        # (as in `sliding_speeds`) instead of one `MjContact` object each.
+        geoms = data.contact.geom[:ncon]
+        object_first = self._is_object_geom[geoms[:, 0]]
+        other = np.where(object_first, geoms[:, 1], np.where(self._is_object_geom[geoms[:, 1]], geoms[:, 0], -1))
+        positions, frames = data.contact.pos, data.contact.frame
+        for i, geom in enumerate(other.tolist()):
+            if geom < 0:
                 continue
-            body = model.geom_bodyid[other]
+            body = int(model.geom_bodyid[geom])
             if body not in self.hand_bodies:
                 continue
             mujoco.mj_contactForce(model, data, i, self._force6)
-            frame = con.frame.reshape(3, 3)
+            frame = frames[i].reshape(3, 3)
             # The contact frame's first axis points from geom1 to geom2, and mj_contactForce gives
             # the force geom1 exerts on geom2 in that frame (normal component ≥ 0: repulsion).
             force_world = frame.T @ self._force6[:3]
             normal = frame[0].copy()
-            if g1 in self.object_geoms:
+            if object_first[i]:
                 # geom1 is the object: flip both so they describe the hand acting on the object.
                 normal = -normal
                 force_world = -force_world
             out.append(
                 GroundTruthContact(
                     link=self._body_names[body],
-                    geom=self._geom_names[other],
-                    position=con.pos.copy(),
+                    geom=self._geom_names[geom],
+                    position=positions[i].copy(),
                     normal=normal,
                     force_world=force_world,
-                    geom_id=int(other),
+                    geom_id=geom,
                 )
             )
         return out

@@ -219,9 +219,7 @@ def test_sampling_is_seeded_and_cycles():
 
 def test_noise_scales_run_coorgrasp_unperturbed_only():
     """Table IV's protocol: noise > 0 adds CoorGrasp episodes at offset 0, not every method × placement."""
-    cfg = spec.GraspsConfig(
-        methods=("coorgrasp", "open-loop"), n=3, offsets=(0.0, 0.02), noise=(0.0, 0.1, 0.5), seed=3
-    )
+    cfg = spec.GraspsConfig(methods=("coorgrasp", "open-loop"), n=3, offsets=(0.0, 0.02), noise=(0.0, 0.1, 0.5), seed=3)
     episodes = spec.plan_episodes(cfg).episodes
     clean = [e for e in episodes if e.noise == 0.0]
     noisy = [e for e in episodes if e.noise > 0.0]

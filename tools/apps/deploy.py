@@ -36,7 +36,7 @@ from tactile.pipeline import PipelineConfig, TactilePipeline
 from tools.apps import rt_process
 from tools.apps.config import ConfigError, DeployConfig, load_config
 from tools.apps.controllers import build_controller
-from tools.apps.results import SolveTimes
+from tools.apps.results import TimeStats
 from tools.apps.workspace import Workspace, robot_workspace, validate_plan
 from tools.logs.mcap_log import McapRecorder
 
@@ -214,8 +214,9 @@ class DeployResult:
     steps: int
     deadline_misses: int
     fallbacks: int
-    solve_ms: SolveTimes
+    solve_ms: TimeStats
     rate_hz: float
+    log_ms: TimeStats  # per control period, the control thread's time handing records to the log and live server
     device_counters: dict[str, Any]  # what the drivers rode out or dropped (`device_counters`)
     process: dict[str, Any]  # the scheduling the loop ran under (`rt_process.realtime`)
     log: Path
@@ -246,6 +247,7 @@ class DeployResult:
             "fallbacks": self.fallbacks,
             "solve_ms": self.solve_ms.to_json(),
             "rate_hz": self.rate_hz,
+            "log_ms": self.log_ms.to_json(),
             "device_counters": self.device_counters,
             "process": self.process,
             "log": str(self.log),
@@ -337,8 +339,9 @@ def run_deploy(
         steps=outcome.steps,
         deadline_misses=outcome.deadline_misses,
         fallbacks=int(getattr(controller, "failures", 0)),
-        solve_ms=SolveTimes.of(getattr(controller, "solve_ms", [])),
+        solve_ms=TimeStats.of(getattr(controller, "solve_ms", [])),
         rate_hz=cfg.robot.control_rate_hz,
+        log_ms=TimeStats.of(outcome.record_ms),
         device_counters=counters,
         process=process,
         log=Path(log_path),

@@ -45,7 +45,7 @@ from tactile.filtering import FilterConfig
 from tactile.pipeline import PipelineConfig, TactilePipeline
 from tactile.source import PipelineContactSource
 from tools.apps.controllers import METHODS, build_controller, sim_joint_torque_limit
-from tools.apps.results import RunMetrics, SolveTimes, StepTimes
+from tools.apps.results import RunMetrics, StepTimes, TimeStats
 from tools.apps.workspace import check_object, check_robot, sim_workspace, table_problem, validate_plan
 from tools.logs.mcap_log import McapRecorder, MemoryRecorder, load_topics
 from tools.logs.metrics import metrics_from_log, metrics_from_topics
@@ -123,7 +123,7 @@ class DryRunResult:
     tactile: str
     tactile_noise: float
     controller_ms: StepTimes
-    solve_ms: SolveTimes
+    solve_ms: TimeStats
     fallbacks: int
     sim_time_s: float
     wall_time_s: float
@@ -444,18 +444,40 @@ def record_ground_truth(world: SimWorld, clock: LockstepClock, recorder: Any) ->
         recorder.record("/sim/object", t, {"position": pose.position.tolist(), "quaternion": pose.quaternion.tolist()})
         recorder.record("/sim/contacts", t, {"contacts": [contact_message(c) for c in world.contact_states()]})
 
-    def log_grip(t: float) -> None:
-        recorder.record(
-            "/sim/grip",
-            t,
-            {"object_in_link": world.object_in_bodies(pad_links), "sliding": world.sliding_speeds(pad_links)},
-        )
-
-    pad_links = sorted({world.model.body(world.model.geom_bodyid[g]).name for g in world.pad_geoms})
     log_ground_truth(world.time)
-    log_grip(world.time)
     clock.every(GROUND_TRUTH_PERIOD_S, log_ground_truth)
-    clock.every(GRIP_TRUTH_PERIOD_S, log_grip)
+
+
+class GripTruthRecorder:
+    """The loop's recorder, also logging the slip ground truth (`/sim/grip`) every GRIP_TRUTH_PERIOD_S from the
+    lift's first control step on — the only part `slip_truth` reads. Sampling it from t = 0 took about a seventh
+    of an episode's CPU. The first record is taken at that step's time, the state the grid sample there would
+    have seen."""
+
+    def __init__(self, recorder: Any, world: SimWorld, clock: LockstepClock) -> None:
+        self.recorder = recorder
+        self.world = world
+        self.pad_links = sorted({world.model.body(world.model.geom_bodyid[g]).name for g in world.pad_geoms})
+        self.active = False
+        clock.every(GRIP_TRUTH_PERIOD_S, self._sample)
+
+    def record(self, topic: str, time: float, message: dict) -> None:
+        self.recorder.record(topic, time, message)
+        if not self.active and topic == "/controller/step" and message.get("phase") == "lift":
+            self.active = True
+            self._log(time)
+
+    def close(self) -> None:
+        self.recorder.close()
+
+    def _sample(self, time: float) -> None:
+        if self.active:
+            self._log(time)
+
+    def _log(self, time: float) -> None:
+        world, links = self.world, self.pad_links
+        message = {"object_in_link": world.object_in_bodies(links), "sliding": world.sliding_speeds(links)}
+        self.recorder.record("/sim/grip", time, message)
 
 
 def start_video(cfg: DryRunConfig, world: SimWorld, clock: LockstepClock) -> Any:
@@ -500,7 +522,7 @@ def run_grasp(cfg: DryRunConfig, scene: _Scene, recorder: Any) -> _Run:
         if cfg.pull is not None:
             schedule_pull(clock, world, cfg.pull, origin=world.time)  # the loop's t0: the phase times' origin
         record_ground_truth(world, clock, recorder)
-        controller, loop = wire_stack(cfg, scene, clock, recorder)
+        controller, loop = wire_stack(cfg, scene, clock, GripTruthRecorder(recorder, world, clock))
         outcome = loop.run()
         sim_seconds = world.time
         recorder.record("/run/outcome", world.time, {"final_phase": outcome.final_phase.value, "fault": outcome.fault})
@@ -544,7 +566,7 @@ def measure(cfg: DryRunConfig, scene: _Scene, run: _Run, recorder: Any, log_path
         tactile=cfg.tactile,
         tactile_noise=cfg.tactile_noise,
         controller_ms=StepTimes.of(outcome.step_ms),
-        solve_ms=SolveTimes.of(getattr(run.controller, "solve_ms", [])),
+        solve_ms=TimeStats.of(getattr(run.controller, "solve_ms", [])),
         fallbacks=int(getattr(run.controller, "failures", 0)),
         sim_time_s=run.sim_time_s,
         wall_time_s=run.wall_time_s,

@@ -42,15 +42,15 @@ class RunMetrics:
 
 
 @dataclass(frozen=True)
-class SolveTimes:
-    """The controller's QP solve times of a run [ms] (all 0 when it solved none)."""
+class TimeStats:
+    """Median, p99 and max of per-step times of a run [ms], e.g. QP solves or logging (all 0 when there were none)."""
 
     median: float
     p99: float
     max: float
 
     @classmethod
-    def of(cls, samples_ms: Sequence[float]) -> SolveTimes:
+    def of(cls, samples_ms: Sequence[float]) -> TimeStats:
         data = np.array(samples_ms or [0.0])
         return cls(float(np.median(data)), float(np.percentile(data, 99)), float(np.max(data)))
 

@@ -3,13 +3,16 @@
 Speaks `foxglove.websocket.v1` (the published spec: serverInfo, advertise, subscribe, binary Message Data)
 with the `websockets` package. `spawn` runs it in a process of its own, as a real viewer is: in the run's
 process its Python work would compete with the control loop for the interpreter lock and skew the count.
-`python -m tools.bench.live_viewer URL` prints {"counts": {topic: n}, "error": …} when the server closes.
+`python -m tools.bench.live_viewer URL` prints {"counts": {topic: n}, "error": …, "cpu_s": …, "wall_s": …} when the
+server closes: `cpu_s` is the viewer process's CPU time while connected and `wall_s` how long that was, so `bench wire`
+can load the machine as much again without a viewer.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import resource
 import subprocess
 import sys
 import threading
@@ -29,6 +32,8 @@ class CountingViewer:
         self.connect_timeout_s = connect_timeout_s
         self.counts: Counter[str] = Counter()
         self.error: str | None = None
+        self.connected_s = 0.0
+        self.cpu_s = 0.0  # the process's CPU time while connected
         self._thread = threading.Thread(target=self._main, name="bench-viewer", daemon=True)
 
     def start(self) -> CountingViewer:
@@ -58,6 +63,7 @@ class CountingViewer:
                     raise
                 await asyncio.sleep(0.05)
         topics: dict[int, str] = {}
+        connected, cpu_at_connect = loop.time(), _cpu_s()
         async with ws:
             try:
                 async for frame in ws:
@@ -74,6 +80,13 @@ class CountingViewer:
                         self.counts[topics.get(int.from_bytes(frame[1:5], "little"), "?")] += 1
             except websockets.ConnectionClosed:
                 pass
+        self.connected_s = loop.time() - connected
+        self.cpu_s = _cpu_s() - cpu_at_connect
+
+
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def spawn(url: str) -> subprocess.Popen:
@@ -82,7 +95,7 @@ def spawn(url: str) -> subprocess.Popen:
 
 
 def collect(process: subprocess.Popen, timeout_s: float = 30.0) -> dict[str, Any]:
-    """{"counts": {topic: n}, "error": str | None} of a viewer process (it ends when the server closes)."""
+    """{"counts": {topic: n}, "error", "cpu_s", "wall_s"} of a viewer process (it ends when the server closes)."""
     try:
         out, _ = process.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -97,4 +110,4 @@ def collect(process: subprocess.Popen, timeout_s: float = 30.0) -> dict[str, Any
 if __name__ == "__main__":
     viewer = CountingViewer(sys.argv[1]).start()
     counts = viewer.join(timeout_s=600.0)
-    print(json.dumps({"counts": counts, "error": viewer.error}))
+    print(json.dumps({"counts": counts, "error": viewer.error, "cpu_s": viewer.cpu_s, "wall_s": viewer.connected_s}))

@@ -5,7 +5,11 @@ process, as `sim serve` runs it, and the emulator's own send lateness), full-han
 sync-read cycles per second on a pseudo-terminal, Tac3D frame latency (capture → receiver), and the missed
 control deadlines of `dryrun --wire` at the chosen MPC rate (`runs` of them: one run is ~600 cycles, and
 one pause of a virtual machine by its host costs 2–4 of them, so a single run's rate is noisy) — with `viewer`, as
-many runs again streaming `--live` to a headless Foxglove viewer subscribed to every channel, side by side.
+many runs again streaming `--live` to a headless Foxglove viewer subscribed to every channel, and as many with no
+viewer but a process burning as much CPU as the viewer just took (`tools.bench.cpu_load`), interleaved. On a
+2-core machine the viewer shares the cores with the two wire processes; the third arm tells that CPU apart from
+any cost of the server itself, and every run reports the control thread's time in the log's `record` calls
+(`log_ms`, the server included) per period.
 
 The RTDE and dry-run parts use the wire dry run's process settings (`realtime_priority`, SCHED_FIFO where
 permitted, 0 = normal scheduling; see `tools.apps.rt_process`); the report says what took effect.
@@ -40,14 +44,16 @@ def run(
         "tac3d": bench_tac3d.measure(duration_s=duration_s),
     }
     if dryrun:
-        plain, viewed = [], []
-        for _ in range(runs):  # interleaved, so both see the same machine
+        plain, viewed, loaded = [], [], []
+        for _ in range(runs):  # interleaved, so all arms see the same machine
             plain.append(_wire_dryrun(rate_hz, priority, viewer=False))
             if viewer:
                 viewed.append(_wire_dryrun(rate_hz, priority, viewer=True))
+                loaded.append(_wire_dryrun(rate_hz, priority, viewer=False, load_share=_viewer_share(viewed[-1])))
         report["dryrun_wire"] = _summary(plain, rate_hz)
         if viewer:
             report["dryrun_wire_viewed"] = _summary(viewed, rate_hz)
+            report["dryrun_wire_cpu_matched"] = _summary(loaded, rate_hz)
     if json_output:
         print(json.dumps(report, indent=2, default=str))
     else:
@@ -55,12 +61,19 @@ def run(
     return report
 
 
-def _wire_dryrun(rate_hz: float, priority: int, viewer: bool) -> dict[str, Any]:
-    """One wire dry run; with `viewer`, it streams `--live` to a headless viewer process subscribed to every channel."""
+def _viewer_share(entry: dict[str, Any]) -> float:
+    """The share of one core the viewer of a viewed run took while connected."""
+    seen = entry.get("viewer") or {}
+    return float(seen.get("cpu_s") or 0.0) / max(1e-3, float(seen.get("wall_s") or 0.0))
+
+
+def _wire_dryrun(rate_hz: float, priority: int, viewer: bool, load_share: float = 0.0) -> dict[str, Any]:
+    """One wire dry run; with `viewer`, it streams `--live` to a headless viewer process subscribed to every channel;
+    with `load_share`, a process burns that share of one core throughout."""
     import socket
 
     from tools.apps.wire_dryrun import run_wire_dryrun
-    from tools.bench import live_viewer
+    from tools.bench import cpu_load, live_viewer
 
     live, watcher = None, None
     if viewer:
@@ -68,7 +81,14 @@ def _wire_dryrun(rate_hz: float, priority: int, viewer: bool) -> dict[str, Any]:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         live, watcher = f"127.0.0.1:{port}", live_viewer.spawn(f"ws://127.0.0.1:{port}")
-    result = run_wire_dryrun(rate_hz=rate_hz, realtime_priority=priority, live=live, live_wait_s=30.0 if live else 0)
+    load = cpu_load.spawn(load_share) if load_share > 0 else None
+    try:
+        result = run_wire_dryrun(
+            rate_hz=rate_hz, realtime_priority=priority, live=live, live_wait_s=30.0 if live else 0
+        )
+    finally:
+        if load is not None:
+            cpu_load.stop(load)
     run = result.deploy
     entry: dict[str, Any] = {
         "steps": run.steps,
@@ -77,11 +97,16 @@ def _wire_dryrun(rate_hz: float, priority: int, viewer: bool) -> dict[str, Any]:
         "success": result.success,
         "fault": run.fault,
         "scheduling": (run.process or {}).get("scheduling"),
+        "log_ms": run.log_ms.to_json(),
+        "load_share": round(load_share, 3),
     }
     if watcher is not None:
         seen = live_viewer.collect(watcher)
         counts = seen.get("counts") or {}
-        entry["viewer"] = {"channels": len(counts), "messages": sum(counts.values()), "error": seen.get("error")}
+        entry["viewer"] = {
+            "channels": len(counts), "messages": sum(counts.values()), "error": seen.get("error"),
+            "cpu_s": seen.get("cpu_s"), "wall_s": seen.get("wall_s"),
+        }  # fmt: skip
     return entry
 
 
@@ -99,6 +124,8 @@ def _summary(each: list[dict[str, Any]], rate_hz: float) -> dict[str, Any]:
         "success": all(r["success"] for r in each),
         "fault": next((r["fault"] for r in each if r["fault"]), None),
         "scheduling": each[0]["scheduling"],
+        "log_ms_p99_max": max(r["log_ms"]["p99"] for r in each),
+        "log_ms_median": float(sorted(r["log_ms"]["median"] for r in each)[len(each) // 2]),
     }
 
 
@@ -127,17 +154,34 @@ def format_report(report: dict[str, Any]) -> str:
         spread = f", runs {100 * low:.1f}–{100 * high:.1f} %" if len(d.get("runs", [])) > 1 else ""
         lines.append(
             f"  dryrun --wire at {d['rate_hz']:g} Hz   missed deadlines {d['deadline_misses']} of {d['steps']} "
-            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %{spread}; target < 1 %)"
+            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %{spread}; target < 1 %); {_log_cost(d)}"
         )
     if "dryrun_wire_viewed" in report:
         d = report["dryrun_wire_viewed"]
         seen = [r.get("viewer") or {} for r in d["runs"]]
+        channels = max((v.get("channels", 0) for v in seen), default=0)
         lines.append(
             f"    … with a live viewer        missed deadlines {d['deadline_misses']} of {d['steps']} "
-            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %); viewer got {sum(v.get('messages', 0) for v in seen)} "
-            f"messages on {max((v.get('channels', 0) for v in seen), default=0)} channels"
+            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %); {_log_cost(d)}; viewer got "
+            f"{sum(v.get('messages', 0) for v in seen)} messages on {channels} channels, "
+            f"using {_mean_share(d['runs']):.0%} of a core"
+        )
+    if "dryrun_wire_cpu_matched" in report:
+        d = report["dryrun_wire_cpu_matched"]
+        lines.append(
+            f"    … no viewer, as much CPU    missed deadlines {d['deadline_misses']} of {d['steps']} "
+            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %); {_log_cost(d)}"
         )
     return "\n".join(lines)
+
+
+def _log_cost(d: dict[str, Any]) -> str:
+    return f"logging {1e3 * d['log_ms_median']:.0f} µs/period (p99 ≤ {1e3 * d['log_ms_p99_max']:.0f} µs)"
+
+
+def _mean_share(runs: list[dict[str, Any]]) -> float:
+    shares = [_viewer_share(r) for r in runs if r.get("viewer")]
+    return sum(shares) / max(1, len(shares))
 
 
 def _fmt(value: Any) -> str:

@@ -25,9 +25,7 @@ def register(sub: Any) -> None:
     """Add `bench mpc | tactile | offsets | wire | tactile-noise | grasps` to the top-level sub-parsers."""
     bench = sub.add_parser("bench", help="benchmarks and evaluation studies")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
-    mpc = bench_sub.add_parser(
-        "mpc", help="MPC solve time: DAQP and OSQP vs. the SLSQP reference on the same problems"
-    )
+    mpc = bench_sub.add_parser("mpc", help="MPC solve time: DAQP and OSQP vs. the SLSQP reference on the same problems")
     mpc.add_argument("--json", action="store_true")
     mpc.add_argument("--dump", default=None, metavar="DIR", help="write every QP instance as .npz")
     mpc.add_argument(

@@ -42,9 +42,7 @@ def _board(text: str) -> tuple[int, int]:
 
 def register(sub: Any) -> None:
     """Add `calibrate kp | model-check | camera` to the top-level sub-parsers."""
-    cal = sub.add_parser(
-        "calibrate", help="identify joint stiffness, check the contact model, calibrate a camera"
-    )
+    cal = sub.add_parser("calibrate", help="identify joint stiffness, check the contact model, calibrate a camera")
     sub = cal.add_subparsers(dest="calibrate_command", required=True)
 
     kp = sub.add_parser("kp", help="identify the finger joint stiffness k_p (paper Appendix I.A, Eq. 22)")
