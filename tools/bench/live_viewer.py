@@ -34,6 +34,7 @@ class CountingViewer:
         self.error: str | None = None
         self.connected_s = 0.0
         self.cpu_s = 0.0  # the process's CPU time while connected
+        self.advertised = 0  # channels the server advertised (a topic may have no messages, e.g. /loop/event)
         self._thread = threading.Thread(target=self._main, name="bench-viewer", daemon=True)
 
     def start(self) -> CountingViewer:
@@ -75,6 +76,7 @@ class CountingViewer:
                                 sub_id = len(topics)
                                 topics[sub_id] = channel["topic"]
                                 subscriptions.append({"id": sub_id, "channelId": channel["id"]})
+                            self.advertised = len(topics)
                             await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
                     elif frame[:1] == b"\x01":
                         self.counts[topics.get(int.from_bytes(frame[1:5], "little"), "?")] += 1
@@ -110,4 +112,14 @@ def collect(process: subprocess.Popen, timeout_s: float = 30.0) -> dict[str, Any
 if __name__ == "__main__":
     viewer = CountingViewer(sys.argv[1]).start()
     counts = viewer.join(timeout_s=600.0)
-    print(json.dumps({"counts": counts, "error": viewer.error, "cpu_s": viewer.cpu_s, "wall_s": viewer.connected_s}))
+    print(
+        json.dumps(
+            {
+                "counts": counts,
+                "advertised": viewer.advertised,
+                "error": viewer.error,
+                "cpu_s": viewer.cpu_s,
+                "wall_s": viewer.connected_s,
+            }
+        )
+    )

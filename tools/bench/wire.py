@@ -20,6 +20,8 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import numpy as np
+
 
 def run(
     json_output: bool = False,
@@ -104,7 +106,8 @@ def _wire_dryrun(rate_hz: float, priority: int, viewer: bool, load_share: float 
         seen = live_viewer.collect(watcher)
         counts = seen.get("counts") or {}
         entry["viewer"] = {
-            "channels": len(counts), "messages": sum(counts.values()), "error": seen.get("error"),
+            "channels": len(counts), "advertised": seen.get("advertised"),
+            "messages": sum(counts.values()), "error": seen.get("error"),
             "cpu_s": seen.get("cpu_s"), "wall_s": seen.get("wall_s"),
         }  # fmt: skip
     return entry
@@ -121,6 +124,7 @@ def _summary(each: list[dict[str, Any]], rate_hz: float) -> dict[str, Any]:
         "deadline_misses": misses,
         "deadline_miss_rate": misses / max(1, steps),
         "deadline_miss_rate_range": [min(rates), max(rates)],
+        "deadline_misses_median": float(np.median([r["deadline_misses"] or 0 for r in each])),
         "success": all(r["success"] for r in each),
         "fault": next((r["fault"] for r in each if r["fault"]), None),
         "scheduling": each[0]["scheduling"],
@@ -151,7 +155,11 @@ def format_report(report: dict[str, Any]) -> str:
     if "dryrun_wire" in report:
         d = report["dryrun_wire"]
         low, high = d.get("deadline_miss_rate_range") or [d["deadline_miss_rate"]] * 2
-        spread = f", runs {100 * low:.1f}–{100 * high:.1f} %" if len(d.get("runs", [])) > 1 else ""
+        spread = (
+            f", runs {100 * low:.1f}–{100 * high:.1f} %, median {d['deadline_misses_median']:g} a run"
+            if len(d.get("runs", [])) > 1
+            else ""
+        )
         lines.append(
             f"  dryrun --wire at {d['rate_hz']:g} Hz   missed deadlines {d['deadline_misses']} of {d['steps']} "
             f"({100 * (d['deadline_miss_rate'] or 0):.2f} %{spread}; target < 1 %); {_log_cost(d)}"
@@ -160,17 +168,19 @@ def format_report(report: dict[str, Any]) -> str:
         d = report["dryrun_wire_viewed"]
         seen = [r.get("viewer") or {} for r in d["runs"]]
         channels = max((v.get("channels", 0) for v in seen), default=0)
+        advertised = max((v.get("advertised") or 0 for v in seen), default=0)
         lines.append(
             f"    … with a live viewer        missed deadlines {d['deadline_misses']} of {d['steps']} "
-            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %); {_log_cost(d)}; viewer got "
-            f"{sum(v.get('messages', 0) for v in seen)} messages on {channels} channels, "
+            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %, median {d['deadline_misses_median']:g}); {_log_cost(d)}; "
+            "viewer got "
+            f"{sum(v.get('messages', 0) for v in seen)} messages on {channels} of {advertised} advertised channels, "
             f"using {_mean_share(d['runs']):.0%} of a core"
         )
     if "dryrun_wire_cpu_matched" in report:
         d = report["dryrun_wire_cpu_matched"]
         lines.append(
             f"    … no viewer, as much CPU    missed deadlines {d['deadline_misses']} of {d['steps']} "
-            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %); {_log_cost(d)}"
+            f"({100 * (d['deadline_miss_rate'] or 0):.2f} %, median {d['deadline_misses_median']:g}); {_log_cost(d)}"
         )
     return "\n".join(lines)
 

@@ -8,16 +8,16 @@ disconnected by the SDK once its control queue fills, and the run goes on either
 
 The SDK's server speaks the protocol under its current subprotocol name `foxglove.sdk.v1` only; the
 same protocol's older name `foxglove.websocket.v1` (the published spec's, still what many clients
-offer) it refuses at the handshake. So the SDK server listens on a loopback port of its own and
-`_SubprotocolFront` listens at HOST:PORT: it renames the subprotocol in the two handshake headers
-of a client that offers only the older name and then copies bytes both ways untouched, one thread
-per direction, blocking only itself (a slow viewer backs up into the SDK's queue, which drops).
+offer) it refuses at the handshake. So the SDK server listens on a loopback port of its own and a
+front (`tools.logs.live_front`) listens at HOST:PORT: it renames the subprotocol in the two handshake
+headers of a client that offers only the older name and then copies bytes both ways untouched. The
+front is a process of its own: its copying threads, in the run's process, would take the interpreter
+lock from the control loop for every message a viewer gets.
 """
 
 from __future__ import annotations
 
-import contextlib
-import socket
+import subprocess
 import sys
 import threading
 import time as wall
@@ -29,10 +29,7 @@ import foxglove
 DEFAULT_HOST = "127.0.0.1"  # loopback unless a host is given: a robot's data stays on the robot PC
 BACKLOG = 1024  # messages buffered per viewer (≈ 3 s of a run's streams) before the oldest are dropped
 SETTLE_S = 0.3  # after a viewer's first subscription, how long to wait for the rest of its subscriptions
-SDK_SUBPROTOCOL = "foxglove.sdk.v1"
-SPEC_SUBPROTOCOL = "foxglove.websocket.v1"
-MAX_HEAD = 16384  # bytes of an HTTP upgrade request or response head
-HANDSHAKE_TIMEOUT_S = 5.0
+FRONT_START_TIMEOUT_S = 10.0
 
 
 class LiveError(ValueError):
@@ -98,11 +95,11 @@ class LiveServer:
         except Exception as exc:  # the SDK raises its own error types
             raise LiveError(f"--live {address.host}:{address.port}: cannot start the server ({exc})") from exc
         try:
-            self.front = _SubprotocolFront(address, self.server.port)
-        except OSError as exc:
+            self.front, port = _start_front(address, self.server.port)
+        except LiveError:
             self.server.stop()
-            raise LiveError(f"--live {address.host}:{address.port}: cannot listen ({exc.strerror or exc})") from exc
-        self.address = LiveAddress(address.host, self.front.port)
+            raise
+        self.address = LiveAddress(address.host, port)
 
     @property
     def port(self) -> int:
@@ -124,109 +121,31 @@ class LiveServer:
         if self.listener.subscriptions > 0 and linger_s > 0:
             wall.sleep(linger_s)
         self.server.stop()
-        self.front.close()
-
-
-def _split_head(sock: socket.socket) -> tuple[bytes, bytes]:
-    """Read an HTTP head (up to the blank line) from `sock`: (head, bytes read past it)."""
-    data = b""
-    while b"\r\n\r\n" not in data:
-        chunk = sock.recv(4096)
-        if not chunk or len(data) > MAX_HEAD:
-            raise OSError("incomplete or oversized WebSocket handshake")
-        data += chunk
-    end = data.index(b"\r\n\r\n") + 4
-    return data[:end], data[end:]
-
-
-def _rename_protocol(head: bytes, old: str, new: str) -> tuple[bytes, bool]:
-    """Replace subprotocol `old` by `new` in the Sec-WebSocket-Protocol header when `new` is not offered too."""
-    lines = head.split(b"\r\n")
-    for i, line in enumerate(lines):
-        name, sep, value = line.partition(b":")
-        if sep and name.strip().lower() == b"sec-websocket-protocol":
-            offered = [p.strip() for p in value.decode("latin-1").split(",")]
-            if old in offered and new not in offered:
-                renamed = ", ".join(new if p == old else p for p in offered)
-                lines[i] = name + b": " + renamed.encode("latin-1")
-                return b"\r\n".join(lines), True
-    return head, False
-
-
-class _SubprotocolFront:
-    """Accepts viewers at `address` and joins each to the SDK server on loopback `backend_port` (module docstring)."""
-
-    def __init__(self, address: LiveAddress, backend_port: int) -> None:
-        family = socket.AF_INET6 if ":" in address.host else socket.AF_INET
-        self.sock = socket.create_server((address.host, address.port), family=family)
-        self.port = self.sock.getsockname()[1]
-        self.backend_port = backend_port
-        self._lock = threading.Lock()
-        self._open: set[socket.socket] = set()
-        self._closed = False
-        threading.Thread(target=self._accept, name="live-accept", daemon=True).start()
-
-    def _accept(self) -> None:
-        while True:
-            try:
-                viewer, _ = self.sock.accept()
-            except OSError:
-                return  # closed
-            threading.Thread(target=self._join, args=(viewer,), name="live-viewer", daemon=True).start()
-
-    def _join(self, viewer: socket.socket) -> None:
-        upstream = None
+        self.front.terminate()
         try:
-            viewer.settimeout(HANDSHAKE_TIMEOUT_S)
-            request, early = _split_head(viewer)
-            request, renamed = _rename_protocol(request, SPEC_SUBPROTOCOL, SDK_SUBPROTOCOL)
-            upstream = socket.create_connection(("127.0.0.1", self.backend_port), timeout=HANDSHAKE_TIMEOUT_S)
-            upstream.sendall(request + early)
-            response, rest = _split_head(upstream)
-            if renamed:
-                response, _ = _rename_protocol(response, SDK_SUBPROTOCOL, SPEC_SUBPROTOCOL)
-            viewer.sendall(response + rest)
-        except OSError:
-            for s in (viewer, upstream):
-                if s is not None:
-                    s.close()
-            return
-        for s in (viewer, upstream):
-            s.settimeout(None)
-            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        with self._lock:
-            if self._closed:
-                viewer.close()
-                upstream.close()
-                return
-            self._open.update((viewer, upstream))
-        threading.Thread(target=self._pump, args=(viewer, upstream), name="live-up", daemon=True).start()
-        self._pump(upstream, viewer)
+            self.front.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            self.front.kill()
+            self.front.wait()
 
-    def _pump(self, source: socket.socket, sink: socket.socket) -> None:
-        """Copy bytes until either side closes, then close both (the SDK then drops that viewer)."""
-        try:
-            while chunk := source.recv(65536):
-                sink.sendall(chunk)
-        except OSError:
-            pass
-        for s in (source, sink):
-            with contextlib.suppress(OSError):
-                s.shutdown(socket.SHUT_RDWR)
-            s.close()
-        with self._lock:
-            self._open.difference_update((source, sink))
 
-    def close(self) -> None:
-        with self._lock:
-            self._closed = True
-            sockets = list(self._open)
-        with contextlib.suppress(OSError):
-            self.sock.shutdown(socket.SHUT_RDWR)  # wakes the accepting thread
-        self.sock.close()
-        for s in sockets:
-            with contextlib.suppress(OSError):
-                s.shutdown(socket.SHUT_RDWR)
+def _start_front(address: LiveAddress, backend_port: int) -> tuple[subprocess.Popen, int]:
+    """Start the front process listening at `address` for the SDK server on `backend_port`; (process, its port)."""
+    command = [sys.executable, "-m", "tools.logs.live_front", address.host, str(address.port), str(backend_port)]
+    front = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    # The front ends when its stdin closes, so it goes with this process however that ends.
+    reply: list[str] = []
+    reader = threading.Thread(target=lambda: reply.append(front.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+    reader.start()
+    reader.join(FRONT_START_TIMEOUT_S)
+    line = reply[0].strip() if reply else ""
+    kind, _, value = line.partition(" ")
+    if kind == "port" and value.isdigit():
+        return front, int(value)
+    front.kill()
+    front.wait()
+    reason = value if kind == "error" else f"the front process did not start ({line or 'no answer'})"
+    raise LiveError(f"--live {address.host}:{address.port}: cannot listen ({reason})")
 
 
 def announce(server: LiveServer, wait_s: float) -> None:
