@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gzip
 import io
 import json
 import os
@@ -109,6 +110,41 @@ def test_report_rerenders_from_jsonl(tiny, tmp_path):
     assert row["hand"] == "leap" and row["noise"] == 0 and row["episodes"] == 1 and row["sr"] == 100.0
     for name in ("report.md", "report.json", "fig6.png"):
         assert (out / name).is_file()
+
+
+def test_report_rerenders_from_compressed_episodes_identically(tiny, tmp_path):
+    """A folder committed with its episodes gzip-compressed re-renders the same report, byte for byte."""
+    out = tmp_path / "compressed"
+    out.mkdir()
+    (out / "episodes.jsonl.gz").write_bytes(gzip.compress((tiny["out"] / "episodes.jsonl").read_bytes()))
+    rc, _, _ = run_cli(["--report", out])
+    assert rc == 0
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    shutil.copy(tiny["out"] / "episodes.jsonl", plain / "episodes.jsonl")
+    assert run_cli(["--report", plain])[0] == 0
+    assert (out / "report.md").read_text() == (plain / "report.md").read_text()
+    assert (out / "report.json").read_text() == (plain / "report.json").read_text()
+
+
+def test_report_names_both_episode_files_when_neither_is_there(tmp_path):
+    rc, _, err = run_cli(["--report", tmp_path])
+    assert rc == 2 and "episodes.jsonl or episodes.jsonl.gz" in err
+
+
+def test_report_fig6_per_hand(tiny, tmp_path):
+    records = jsonl(tiny["out"])
+    other = [dict(r, id=r["id"] + "-allegro", hand="allegro", pos_err_mm=(r["pos_err_mm"] or 0) + 1) for r in records]
+    out = tmp_path / "two_hands"
+    out.mkdir()
+    (out / "episodes.jsonl").write_text("\n".join(json.dumps(r) for r in [*records, *other]) + "\n")
+    rc, stdout, _ = run_cli(["--report", out])
+    assert rc == 0
+    assert "## Fig. 6 per hand" in stdout
+    by_hand = json.loads((out / "report.json").read_text())["fig6_by_hand"]
+    assert {(r["hand"], r["method"], r["offset_m"]) for r in by_hand} == {
+        (h, m, d) for h in ("leap", "allegro") for m in ("coorgrasp", "open-loop") for d in (0.0, 0.02)
+    }
 
 
 def test_report_filters_collisions_errors_and_adds_table4(tiny, tmp_path):

@@ -249,13 +249,13 @@ def cmd_grasps(args: argparse.Namespace, stop_after: int | None = None) -> int:
     from tools.study.grasps import resume_command, run_grasps
     from tools.study.report import FIG6_PNG, REPORT_JSON, REPORT_MD, write_report
     from tools.study.spec import BenchError, GraspsConfig
-    from tools.study.store import EPISODES_FILE
+    from tools.study.store import EPISODES_FILE, EPISODES_GZ, episodes_file
 
     if args.report is not None:
         if args.out is not None:
             return _grasps_error("--report DIR re-renders a finished folder; do not combine it with --out")
-        if not (args.report / EPISODES_FILE).is_file():
-            return _grasps_error(f"--report {args.report}: no {EPISODES_FILE} there")
+        if episodes_file(args.report) is None:
+            return _grasps_error(f"--report {args.report}: no {EPISODES_FILE} or {EPISODES_GZ} there")
         _print_report(write_report(args.report), args.json)
         return EXIT_OK
     if args.out is None:

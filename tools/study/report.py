@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from tools.study.spec import METHOD_ORDER, PAPER_HANDS
-from tools.study.store import EPISODES_FILE, last_rate, read_records
+from tools.study.store import EPISODES_FILE, episodes_file, last_rate, read_records
 
 METHOD_LABELS = {
     "open-loop": "Open-loop",
@@ -129,7 +129,9 @@ def build_report(records: dict[str, dict[str, Any]], episodes_per_s: float | Non
     results = _order(summarize(kept, by=by_all), by_all)
     unperturbed = [r for r in kept if r["offset_m"] == 0 and r["noise"] == 0]
     table2 = _order(summarize(unperturbed, ("hand", "method")), ("hand", "method"))
-    fig6 = _order(summarize([r for r in kept if r["noise"] == 0], ("method", "offset_m")), ("method", "offset_m"))
+    noise_free = [r for r in kept if r["noise"] == 0]
+    fig6 = _order(summarize(noise_free, ("method", "offset_m")), ("method", "offset_m"))
+    fig6_by_hand = _order(summarize(noise_free, ("hand", "method", "offset_m")), ("hand", "method", "offset_m"))
     table4 = []
     if any(r["noise"] > 0 for r in kept):
         subset = [r for r in kept if r["method"] == "coorgrasp"]
@@ -142,6 +144,7 @@ def build_report(records: dict[str, dict[str, Any]], episodes_per_s: float | Non
         + sorted({r["hand"] for r in kept} - set(PAPER_HANDS)),
         "table2": table2,
         "fig6": fig6,
+        "fig6_by_hand": fig6_by_hand,
         "table4": table4,
     }
 
@@ -197,6 +200,18 @@ def render_markdown(report: dict[str, Any]) -> str:
         lines += ["", f"![Fig. 6]({FIG6_PNG})"]
     else:
         lines.append("(no noise-free episodes)")
+    by_hand = report.get("fig6_by_hand") or []
+    if len(hands) > 1 and by_hand:
+        lines += ["", "## Fig. 6 per hand (noise 0)", ""]
+        header = ["Method", "offset"] + [
+            f"{HAND_LABELS.get(h, h)} {m}" for h in hands for m in ("SR", "Pos.", "Rot.", "Wrench")
+        ]
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        index = {(r["hand"], r["method"], r["offset_m"]): r for r in by_hand}
+        for r in report["fig6"]:
+            m, d = r["method"], r["offset_m"]
+            cells = [_method_label(m), f"{d * 100:g} cm"] + [x for h in hands for x in _cells(index.get((h, m, d)))]
+            lines.append("| " + " | ".join(cells) + " |")
     if report["table4"]:
         lines += ["", "## Table IV: force-sensing noise (CoorGrasp, pooled over hands)", ""]
         header = ["Noise scale", "offset", "SR (%) (episodes)", "Pos. (mm)", "Rot. (°)", "Wrench"]
@@ -261,8 +276,8 @@ def plot_fig6(report: dict[str, Any], output: Path) -> None:
 
 
 def write_report(out: Path, episodes_per_s: float | None = None) -> dict[str, Any]:
-    """Render `OUT/report.md`, `OUT/report.json` and `OUT/fig6.png` from `OUT/episodes.jsonl`."""
-    records, _ = read_records(out / EPISODES_FILE)
+    """Render `OUT/report.md`, `OUT/report.json` and `OUT/fig6.png` from `OUT/episodes.jsonl` (or its `.gz`)."""
+    records, _ = read_records(episodes_file(out) or out / EPISODES_FILE)
     if episodes_per_s is None:
         episodes_per_s = last_rate(out)
     report = build_report(records, episodes_per_s)

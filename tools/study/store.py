@@ -1,5 +1,6 @@
 """The study's resumable store: `OUT/episodes.jsonl` (one record a line, flushed and fsync'ed) and
-`OUT/run.json` (the configuration and one entry per pass).
+`OUT/run.json` (the configuration and one entry per pass). A finished folder may keep its episodes
+gzip-compressed instead (`episodes.jsonl.gz`, e.g. committed beside its report); reading takes either.
 
 The final record of an id is its last "ok" record, else its last error; lines that do not parse (a
 run killed mid-write) are counted and skipped. A pass runs only the ids without an "ok" record.
@@ -7,6 +8,7 @@ run killed mid-write) are counted and skipped. A pass runs only the ids without 
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 from collections.abc import Iterable
@@ -14,6 +16,15 @@ from pathlib import Path
 from typing import Any
 
 EPISODES_FILE, RUN_FILE = "episodes.jsonl", "run.json"
+EPISODES_GZ = EPISODES_FILE + ".gz"
+
+
+def episodes_file(out: Path) -> Path | None:
+    """`OUT/episodes.jsonl`, else `OUT/episodes.jsonl.gz`, whichever exists (None: neither)."""
+    for name in (EPISODES_FILE, EPISODES_GZ):
+        if (out / name).is_file():
+            return out / name
+    return None
 
 
 class EpisodeLog:
@@ -39,7 +50,8 @@ def read_records(path: Path) -> tuple[dict[str, dict[str, Any]], int]:
     bad = 0
     if not path.is_file():
         return final, 0
-    with path.open(encoding="utf-8") as f:
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt", encoding="utf-8") as f:
         for line in f:
             if not line.strip():
                 continue
