@@ -2,10 +2,9 @@
 
 Every handler returns an exit code: 0 done, 1 the procedure ran but failed (no contact, …), 2 bad input.
 
-In simulation (`--sim`) the procedures run on `calibration.fixture.FingerFixture` (LEAP hand alone,
-palm fixed, a fixed sphere against the chosen fingertip's pad). `calibrate kp --config robot.toml`
-and `model-check --config robot.toml` run the same procedures on the configured robot's drivers
-(`tools.apps.calibrate_hw`).
+`--sim` runs the procedures on the simulated calibration bench (`tools.apps.calibrate_sim`);
+`--config robot.toml` on the configured robot's drivers (`tools.apps.calibrate_hw`). This module only
+parses, reports and maps errors to exit codes.
 """
 
 from __future__ import annotations
@@ -19,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
-FINGERS = ("index", "middle", "ring", "thumb")
 
 
 def _err(cmd: str, message: str) -> None:
@@ -152,78 +150,25 @@ def _model_check_hardware(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _fixture(cmd: str, finger: str, sim_kp: float | None) -> Any:
-    if finger not in FINGERS:
-        _err(cmd, f"--finger {finger!r}: unknown (known: {', '.join(FINGERS)})")
-        return None
-    if sim_kp is not None and not (math.isfinite(sim_kp) and 0 < sim_kp <= 100):
-        _err(cmd, f"--sim-kp {sim_kp}: must be in (0, 100] N·m/rad")
-        return None
-    from calibration.fixture import FingerFixture
-    from robot_description.models import ModelLoadError
-
-    try:
-        fx = FingerFixture(finger, kp=sim_kp)
-    except ModelLoadError as exc:
-        _err(cmd, str(exc))
-        return None
-    fx.start()
-    return fx
-
-
 def cmd_kp(args: argparse.Namespace) -> int:
     if args.config is not None:
         return _kp_hardware(args)
-    if not (math.isfinite(args.max_force) and 0.2 <= args.max_force <= 20):
-        _err("kp", f"--max-force {args.max_force}: must be within [0.2, 20] N")
-        return EXIT_INPUT
-    fx = _fixture("kp", args.finger, args.sim_kp)
-    if fx is None:
-        return EXIT_INPUT
-    from calibration.kp import (
-        CalibrationError,
-        PressConfig,
-        collect_kp_samples,
-        fit_kp,
-        kp_calibration_document,
-        write_kp_calibration,
-    )
-    from robot_description.models import HAND_PREFIX, LEAP, hand_joint_names
+    from calibration.kp import CalibrationError
+    from tools.apps.calibrate_sim import BenchInputError, run_kp_bench
 
-    pad = LEAP.pads[args.finger]
     try:
-        run = collect_kp_samples(
-            fx.hand,
-            fx.contacts,
-            fx.clock,
-            fx.kinematics,
-            fx.finger_joints,
-            pad.link,
-            pad.centre,
-            pad.normal,
-            PressConfig(max_force=args.max_force),
+        bench = run_kp_bench(
+            args.finger, args.sim_kp, args.max_force, args.per_joint, offset=not args.no_offset, output=args.output
         )
-        fit = fit_kp(run.samples, fx.finger_joints, per_joint=args.per_joint, offset=not args.no_offset)
+    except BenchInputError as exc:
+        _err("kp", str(exc))
+        return EXIT_INPUT
     except CalibrationError as exc:
         _err("kp", str(exc))
         return EXIT_FAILED
-    finally:
-        fx.stop()
-    truth = {j: fx.true_kp_of(j) for j in fx.finger_joints}
-    result = fit.as_json()
-    if args.output is not None:
-        doc = kp_calibration_document(
-            fit,
-            hand="leap",
-            finger=args.finger,
-            joint_names=[HAND_PREFIX + j for j in fx.finger_joints],
-            applies_to=list(hand_joint_names("leap")),
-            source="sim",
-            extra={"sim_true_kp": truth, "stop_reason": run.stop_reason, "max_force_n": args.max_force},
-        )
-        write_kp_calibration(args.output, doc)
+    fit, run, truth = bench.fit, bench.run, bench.truth
     if args.json:
-        _print_json(result)
+        _print_json(fit.as_json())
         return EXIT_OK
     print(f"k_p identification, {args.finger} finger (simulated bench), {fit.samples} settled loaded samples")
     print(f"  press stopped: {run.stop_reason}; unloaded steps {run.unloaded}, unsettled {run.unsettled}")
@@ -249,51 +194,23 @@ def cmd_model_check(args: argparse.Namespace) -> int:
         return EXIT_INPUT
     if args.config is not None:
         return _model_check_hardware(args)
-    import numpy as np
+    from calibration.kp import CalibrationError
+    from calibration.model_check import SineConfig
+    from tools.apps.calibrate_sim import BenchInputError, run_model_check_bench
 
-    from calibration.kp import CalibrationError, CalibrationFileError, load_kp_calibration
-    from calibration.model_check import SineConfig, collect_model_check, compare_steps, scatter_plot
-    from coorgrasp_rt.contact import OBJECT_STIFFNESS_SIM
-    from robot_description.models import HAND_PREFIX, LEAP
-
-    kp_map = None
-    if args.kp_file is not None:
-        try:
-            kp_map = load_kp_calibration(args.kp_file)
-        except CalibrationFileError as exc:
-            _err("model-check", str(exc))
-            return EXIT_INPUT
-    stiffness = OBJECT_STIFFNESS_SIM if args.object_stiffness is None else args.object_stiffness
-    if not (math.isfinite(stiffness) and stiffness > 0):
-        _err("model-check", f"--object-stiffness {stiffness}: must be positive")
-        return EXIT_INPUT
-    fx = _fixture("model-check", args.finger, args.sim_kp)
-    if fx is None:
-        return EXIT_INPUT
-    if kp_map is not None:
-        missing = [j for j in fx.finger_joints if HAND_PREFIX + j not in kp_map and j not in kp_map]
-        if missing:
-            fx.stop()
-            _err("model-check", f"{args.kp_file}: no k_p for {', '.join(missing)}")
-            return EXIT_INPUT
-        kp = np.array([kp_map.get(HAND_PREFIX + j, kp_map.get(j)) for j in fx.finger_joints])
-    else:
-        kp = np.array([fx.true_kp_of(j) for j in fx.finger_joints])
-    pad = LEAP.pads[args.finger]
-    cfg = SineConfig(amplitude=args.amplitude, period=args.period, cycles=args.cycles)
+    sine = SineConfig(amplitude=args.amplitude, period=args.period, cycles=args.cycles)
     try:
-        steps = collect_model_check(
-            fx.hand, fx.contacts, fx.clock, fx.kinematics, fx.finger_joints, pad.link, pad.centre, pad.normal, cfg
+        bench = run_model_check_bench(
+            args.finger, sine, args.sim_kp, args.kp_file, args.object_stiffness, output=args.output
         )
-        check = compare_steps(steps, fx.kinematics, fx.finger_joints, kp, {pad.link: pad.normal}, stiffness)
+    except BenchInputError as exc:
+        _err("model-check", str(exc))
+        return EXIT_INPUT
     except CalibrationError as exc:
         _err("model-check", str(exc))
         return EXIT_FAILED
-    finally:
-        fx.stop()
-    if args.output is not None:
-        scatter_plot(check, str(args.output), f"Motion-contact model check, {args.finger} finger, k_p = {kp.tolist()}")
-    result = check.as_json() | {"kp": kp.tolist(), "object_stiffness": stiffness}
+    check = bench.check
+    result = check.as_json() | {"kp": bench.kp.tolist(), "object_stiffness": bench.object_stiffness}
     if args.output is not None:
         result["figure"] = str(args.output)
     if args.json:
