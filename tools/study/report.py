@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from tools.study.claims import evaluate
+from tools.study.claims import render as render_claims
 from tools.study.spec import METHOD_ORDER, PAPER_HANDS
 from tools.study.store import EPISODES_FILE, episodes_file, last_rate, read_records
 
@@ -136,7 +138,7 @@ def build_report(records: dict[str, dict[str, Any]], episodes_per_s: float | Non
     if any(r["noise"] > 0 for r in kept):
         subset = [r for r in kept if r["method"] == "coorgrasp"]
         table4 = _order(summarize(subset, ("noise", "offset_m")), ("noise", "offset_m"))
-    return {
+    report = {
         "results": [{k: row[k] for k in RESULT_KEYS} for row in results],
         "episodes_per_s": episodes_per_s,
         "counts": counts,
@@ -147,6 +149,8 @@ def build_report(records: dict[str, dict[str, Any]], episodes_per_s: float | Non
         "fig6_by_hand": fig6_by_hand,
         "table4": table4,
     }
+    report["claims"] = [verdict.to_json() for verdict in evaluate(report)]
+    return report
 
 
 def _cells(row: dict[str, Any] | None) -> list[str]:
@@ -218,6 +222,7 @@ def render_markdown(report: dict[str, Any]) -> str:
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for r in report["table4"]:
             lines.append("| " + " | ".join([f"{r['noise']:g}", f"{r['offset_m'] * 100:g} cm", *_cells(r)]) + " |")
+    lines += render_claims(report.get("claims", []))
     return "\n".join(lines) + "\n"
 
 
