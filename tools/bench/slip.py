@@ -231,11 +231,18 @@ def markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(workers: int = 2, quick: bool = False, json_output: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Run the grid (or the quick one) on `workers` processes; print the report; return the summary."""
+def run(
+    workers: int = 2,
+    quick: bool = False,
+    json_output: bool = False,
+    progress: bool = True,
+    axes: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run the grid (the quick one, or the default with `axes` — objects, masses, frictions, pulls — replaced,
+    e.g. a held-out grid) on `workers` processes; print the report; return the summary."""
     from tools.study.executor import Executor, Failed, Progress
 
-    cases = grid(**QUICK) if quick else grid()
+    cases = grid(**QUICK) if quick else grid(**(axes or {}))
     records: list[dict[str, Any]] = []
     bar = Progress(len(cases), enabled=progress, label="bench slip", unit="run")  # on stderr: --json stays clean
     try:

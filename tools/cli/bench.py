@@ -82,6 +82,15 @@ def register(sub: Any) -> None:
     )
     slip.add_argument("--workers", type=positive_int, default=2, help="local processes (default: %(default)s)")
     slip.add_argument("--quick", action="store_true", help="a 6-run grid (box; 0.1 and 0.4 kg at μ 0.4), for tests")
+    slip.add_argument("--objects", type=csv_words, default=None, help="built-in objects (default: box,cylinder,sphere)")
+    slip.add_argument(
+        "--masses", type=csv_floats, default=None, metavar="KG", help="0.05–1.0 kg (default: 0.1,0.25,0.4,0.7)"
+    )
+    slip.add_argument("--frictions", type=csv_floats, default=None, metavar="MU", help="0.2–1.0 (default: 0.3,0.4,0.6)")
+    slip.add_argument(
+        "--pulls", default=None, metavar="PULLS",
+        help="';'-separated FX,FY,FZ@T pulls, 'none' for no pull (default: none;0,0,-2@6.6)",
+    )  # fmt: skip
     slip.add_argument("--json", action="store_true", help="print the results (and every case) as JSON")
     slip.set_defaults(func=cmd_slip)
 
@@ -190,9 +199,42 @@ def cmd_apriltag(args: argparse.Namespace) -> int:
 
 
 def cmd_slip(args: argparse.Namespace) -> int:
+    from robot_description.workspace import DEFAULT_OBJECTS
+    from sim_backends.pull import PullError, parse_pull
+    from sim_backends.scene import OBJECT_FRICTION_RANGE, OBJECT_MASS_RANGE
     from tools.bench import slip
 
-    slip.run(workers=args.workers, quick=args.quick, json_output=args.json)
+    axes: dict[str, Any] = {}
+    if args.objects is not None:
+        unknown = [o for o in args.objects if o not in DEFAULT_OBJECTS]
+        if unknown or not args.objects:
+            return error("bench slip", f"--objects: unknown {unknown} (built in: {', '.join(DEFAULT_OBJECTS)})")
+        axes["objects"] = args.objects
+    for name, values, (low, high) in (
+        ("masses", args.masses, OBJECT_MASS_RANGE),
+        ("frictions", args.frictions, OBJECT_FRICTION_RANGE),
+    ):
+        if values is None:
+            continue
+        if not values or not all(low <= v <= high for v in values):  # NaN fails too
+            return error("bench slip", f"--{name} {values}: each must be within [{low:g}, {high:g}]")
+        axes[name] = values
+    if args.pulls is not None:
+        pulls = [p.strip() for p in args.pulls.split(";") if p.strip()]
+        try:
+            for p in pulls:
+                if p.lower() != "none":
+                    parse_pull(p)
+        except PullError as exc:
+            return error("bench slip", str(exc))
+        if not pulls:
+            return error("bench slip", "--pulls: give at least one pull or 'none'")
+        axes["pulls"] = [None if p.lower() == "none" else p for p in pulls]
+    if args.quick and axes:
+        return error(
+            "bench slip", "--quick is its own grid: do not combine it with --objects/--masses/--frictions/--pulls"
+        )
+    slip.run(workers=args.workers, quick=args.quick, json_output=args.json, axes=axes)
     return EXIT_OK
 
 
