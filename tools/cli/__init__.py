@@ -8,7 +8,9 @@ or moved), 130 interrupted.
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from tools.cli import bench, calibrate, dataset, evaluate, logs, run, sim
@@ -25,10 +27,16 @@ def build_parser() -> Parser:
     return parser
 
 
+def _terminated(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # `kill` ends a command as Ctrl-C does: a study keeps its records, a robot holds
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from robot_description.errors import ModelLoadError
 
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args.func(args))
     except BrokenPipeError:  # `coorgrasp … | head`: the reader left; say nothing more, as other tools do

@@ -15,6 +15,7 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -39,10 +40,25 @@ class Failed:
     worker_died: bool = False
 
 
-def init_worker() -> None:
-    """Set up a worker process, once, before its first job (both back-ends)."""
+def init_worker(parent_pid: int | None = None) -> None:
+    """Set up a worker process, once, before its first job (both back-ends); a local worker also ends itself
+    when `parent_pid` (the process that started the pool) is gone, e.g. killed with SIGKILL."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if parent_pid is not None:
+        threading.Thread(target=_exit_with, args=(parent_pid,), name="parent-watch", daemon=True).start()
+
+
+def _exit_with(pid: int, period_s: float = 1.0) -> None:
+    """Exit this process once `pid` no longer exists (an orphaned worker would otherwise run on)."""
+    while True:
+        time.sleep(period_s)
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            os._exit(1)
+        except PermissionError:
+            pass  # exists, another user's: cannot happen for our parent, but is not a death either
 
 
 class Progress:
@@ -124,7 +140,9 @@ class _LocalBackend:
         # once, so each worker starts with it.
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload(self.preload)
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=context, initializer=init_worker)
+        return ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=context, initializer=init_worker, initargs=(os.getpid(),)
+        )
 
     def submit(self, args: tuple) -> Any:
         if self._broken:
