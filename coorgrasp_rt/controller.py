@@ -37,10 +37,13 @@ class Controller(Protocol):
 
 @dataclass(frozen=True)
 class SequenceConfig:
-    """Timing of the phases after the grasp: lift height [m] and duration [s], then the hold [s]."""
+    """Timing of the phases after the grasp: lift height [m] and duration [s] (after a slow start, see
+    `coorgrasp_rt.lift`; every method lifts alike, so their phases line up), then the hold [s]."""
 
     lift_height: float = 0.10
-    lift_duration: float = 2.0
+    lift_duration: float = 2.0  # at the nominal speed (0.1 m in 2 s: 5 cm/s); the slow start adds to it
+    slow_lift_height: float = 0.01  # [m] the first centimetre …
+    slow_lift_speed: float = 0.01  # [m/s] … at 1 cm/s: the grip takes the load over several periods
     hold_duration: float = 1.0
     max_lift_delay: float = 2.0  # [s] the lift may wait in all for the grip to catch up (slip control)
 
@@ -54,6 +57,7 @@ class GraspSequence:
         arm_index = np.array([limits.index(n) for n in limits.arm_names], dtype=int)
         hand_index = np.array([limits.index(n) for n in limits.hand_names], dtype=int)
         self.lift = PalmLift(kinematics, arm_index, config.lift_height, config.lift_duration)
+        self.lift.slow_start(config.slow_lift_height, config.slow_lift_speed)
         self.estimator = OutcomeEstimator(kinematics, hand_index, control_period)
         self.config = config
         self.control_period = control_period

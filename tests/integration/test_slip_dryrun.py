@@ -11,6 +11,7 @@ import pytest
 
 from tools.cli import main
 from tools.cli.common import EXIT_INPUT
+from tools.logs.mcap_log import load_topics
 
 
 def run_json(argv: list[str]) -> dict:
@@ -28,6 +29,7 @@ def heavy(tmp_path_factory):
     scenario = ["dryrun", "--json", "--object-mass", "0.4", "--object-friction", "0.4"]
     with_control = run_json([*scenario, "--log", str(folder / "with.mcap")])
     without = run_json([*scenario, "--no-slip-control", "--log", str(folder / "without.mcap")])
+    with_control["log_path"] = folder / "with.mcap"
     return with_control, without
 
 
@@ -46,9 +48,13 @@ def test_slip_control_holds_it_and_tells_it_right(heavy) -> None:
     assert truth["outcome"] in ("held", "slipped") and truth["slip_mm"] < 10.0
     assert with_control["outcome"] == truth["outcome"]
     assert with_control["slip_mm"] is not None and with_control["slip_mm"] >= 0.0
-    # the grip rose as the object began to slide: an answer within half a second (5 periods at 10 Hz)
-    assert truth["onset_s"] is not None and truth["latency_periods"] is not None
-    assert truth["latency_periods"] <= 5.0
+    # the grip rose above the lift's as the load came on (the frozen lift's grip drops it) …
+    steps = [
+        r.message["slip"] for r in load_topics(with_control["log_path"])["/controller/step"] if "slip" in r.message
+    ]
+    assert steps and max(s["f_des"] for s in steps) > steps[0]["f_des"] + 1.0
+    # … and early enough: the box never slid 1 mm (the onset), or the answer came within 5 periods
+    assert truth["onset_s"] is None or (truth["latency_periods"] is not None and truth["latency_periods"] <= 5.0)
     assert with_control["scenario"] == {"object_mass_kg": 0.4, "object_friction": 0.4, "pull": None}
 
 

@@ -24,8 +24,8 @@ from coorgrasp_rt.outcome import OUTCOMES
 OBJECTS = ("box", "cylinder", "sphere")
 MASSES = (0.1, 0.25, 0.4, 0.7)
 FRICTIONS = (0.3, 0.4, 0.6)
-PULLS = (None, "0,0,-2@6.6")
-"""None, and a 2 N downward tug for 0.5 s starting 6.6 s in (the default grasp holds from 6.4 s)."""
+PULLS = (None, "0,0,-2@7.4")
+"""None, and a 2 N downward tug for 0.5 s starting 6.6 s in (the default grasp holds from 7.2 s to 8.3 s)."""
 RATES = (10.0, 100.0)
 QUICK = {"objects": ("box",), "masses": (0.1, 0.4), "frictions": (0.4,), "pulls": (None,)}
 NORMAL_MASS, NORMAL_MIN_FRICTION = 0.1, 0.5

@@ -89,7 +89,7 @@ def register(sub: Any) -> None:
     slip.add_argument("--frictions", type=csv_floats, default=None, metavar="MU", help="0.2–1.0 (default: 0.3,0.4,0.6)")
     slip.add_argument(
         "--pulls", default=None, metavar="PULLS",
-        help="';'-separated FX,FY,FZ@T pulls, 'none' for no pull (default: none;0,0,-2@6.6)",
+        help="';'-separated FX,FY,FZ@T pulls, 'none' for no pull (default: none;0,0,-2@7.4)",
     )  # fmt: skip
     slip.add_argument("--json", action="store_true", help="print the results (and every case) as JSON")
     slip.set_defaults(func=cmd_slip)

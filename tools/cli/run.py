@@ -131,7 +131,7 @@ def add_scenario_arguments(parser: Any) -> None:
         "--pull",
         default=None,
         metavar="FX,FY,FZ@T",
-        help="an external force [N] on the object for 0.5 s from T [s] after the start, e.g. 0,0,-2@6.6",
+        help="an external force [N] on the object for 0.5 s from T [s] after the start, e.g. 0,0,-2@7.4",
     )
 
 
