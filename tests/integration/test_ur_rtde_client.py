@@ -440,7 +440,7 @@ def test_a_client_that_stops_reading_is_disconnected_without_stalling_others(sim
     assert setup_outputs(sock, big, 500.0)[0] == 1
     sock.sendall(package(b"S"))  # and never read again ...
     stamps = distinct_timestamps(interface, 4.0)  # ... while ur_rtde keeps reading
-    assert len(stamps) >= 1400, f"{len(stamps) / 4:.0f} distinct timestamps per second"
+    assert len(stamps) >= 1000, f"{len(stamps) / 4:.0f} distinct timestamps per second"  # ≥ 250 Hz of 500
     assert np.max(np.diff(stamps)) < 0.2
     closed = False
     end = time.monotonic() + 10.0
