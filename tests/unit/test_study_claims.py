@@ -70,6 +70,8 @@ def test_comparison_uses_two_standard_errors_over_successes():
     assert better(a, b, "sr", "a", "b").outcome == "within noise"  # equal success rates
     assert similar(a, b, "pos_mm", "a", "b", tolerance=1.0).outcome == "fails"
     assert similar(a, b, "pos_mm", "a", "b", tolerance=2.5).outcome == "holds"
+    few = row(4, 100.0, 2.0, 2.0, 0.2, spread=5.0)  # 4 successes: 2 SE ≈ 7 mm, so 2 mm apart is not shown either way
+    assert similar(few, dict(few, pos_mm_mean=4.0), "pos_mm", "a", "b", tolerance=1.0).outcome == "within noise"
 
 
 def test_table4_noise_claims():

@@ -79,6 +79,11 @@ def _fmt(metric: str, value: float) -> str:
     return f"{value:.{digits}f}{UNITS[metric]}"
 
 
+def _beyond(gap: float, se: float) -> str:
+    """A gap in favour (> 0) or against, judged against Z standard errors."""
+    return "holds" if gap > Z * se else "fails" if gap < -Z * se else "within noise"
+
+
 def better(a: dict[str, Any], b: dict[str, Any], metric: str, a_name: str, b_name: str) -> Comparison:
     """Is `a` better than `b` on `metric`, beyond Z standard errors?"""
     va, vb = _value(a, metric), _value(b, metric)
@@ -86,7 +91,7 @@ def better(a: dict[str, Any], b: dict[str, Any], metric: str, a_name: str, b_nam
         return Comparison(f"{metric}: {a_name} or {b_name} has no successful episode", "within noise")
     gap = (vb - va) if LOWER_IS_BETTER[metric] else (va - vb)
     se = math.hypot(_se(a, metric), _se(b, metric))
-    outcome = "holds" if gap > Z * se else "fails" if gap < -Z * se else "within noise"
+    outcome = _beyond(gap, se)
     text = f"{metric} {a_name} {_fmt(metric, va)} vs {b_name} {_fmt(metric, vb)} (2 SE {_fmt(metric, Z * se)})"
     return Comparison(text, outcome)
 
@@ -94,13 +99,13 @@ def better(a: dict[str, Any], b: dict[str, Any], metric: str, a_name: str, b_nam
 def similar(
     a: dict[str, Any], b: dict[str, Any], metric: str, a_name: str, b_name: str, tolerance: float
 ) -> Comparison:
-    """Are `a` and `b` within `tolerance` on `metric` (or indistinguishable)?"""
+    """Are `a` and `b` within `tolerance` on `metric`? Beyond it but within Z standard errors is not shown."""
     va, vb = _value(a, metric), _value(b, metric)
     if va is None or vb is None:
         return Comparison(f"{metric}: {a_name} or {b_name} has no successful episode", "within noise")
     se = math.hypot(_se(a, metric), _se(b, metric))
     gap = abs(va - vb)
-    outcome = "holds" if gap <= tolerance or gap <= Z * se else "fails"
+    outcome = "holds" if gap <= tolerance else "within noise" if gap <= Z * se else "fails"
     text = f"{metric} {a_name} {_fmt(metric, va)} vs {b_name} {_fmt(metric, vb)} (tolerance {_fmt(metric, tolerance)})"
     return Comparison(text, outcome)
 
@@ -166,7 +171,7 @@ def degrades_less(
         return Comparison(f"{what}: no successful episode to compare with {other}", "within noise")
     gap = theirs[0] - mine[0]
     se = math.hypot(mine[1], theirs[1])
-    outcome = "holds" if gap > Z * se else "fails" if gap < -Z * se else "within noise"
+    outcome = _beyond(gap, se)
     text = f"{what} ours {_fmt(metric, mine[0])} vs {other} {_fmt(metric, theirs[0])} (2 SE {_fmt(metric, Z * se)})"
     return Comparison(text, outcome)
 
