@@ -98,3 +98,11 @@ class ServoSegment:
             return np.array(self.end)
         s = min(max((time - self.t0) / (self.t1 - self.t0), 0.0), 1.0)
         return self.start + s * (self.end - self.start)
+
+    def at_times(self, times: FloatArray) -> FloatArray:
+        """`at` for each of `times` (one row each), element for element the same arithmetic."""
+        times = np.asarray(times, dtype=float)
+        if self.t1 <= self.t0:
+            return np.repeat(np.asarray(self.end, dtype=float)[None, :], len(times), axis=0)
+        s = np.clip((times - self.t0) / (self.t1 - self.t0), 0.0, 1.0)
+        return self.start[None, :] + s[:, None] * (self.end - self.start)[None, :]

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
-from coorgrasp_rt.types import ArmState, ContactState, HandState, JointCommand
+from coorgrasp_rt.types import ArmState, ContactState, FloatArray, HandState, JointCommand
 
 
 @runtime_checkable
@@ -44,6 +44,18 @@ class HandDevice(Device, Protocol):
     def read(self, time: float) -> HandState: ...
     def write(self, time: float, command: JointCommand) -> None: ...
     def hold(self, time: float) -> None: ...
+
+
+@runtime_checkable
+class StagedServo(Protocol):
+    """A simulated joint group that takes a whole control period of servo targets at once.
+
+    `stage(times, positions)` has the same effect as `write` of row k at `times[k]` for every tick: the
+    lockstep simulation applies each row before the physics steps of its tick. The loop uses it only when
+    every commanded device has it (simulated devices), so hardware keeps one write per servo tick.
+    """
+
+    def stage(self, times: FloatArray, positions: FloatArray) -> None: ...
 
 
 @runtime_checkable

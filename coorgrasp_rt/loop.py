@@ -1,7 +1,10 @@
 """The control loop: controller at the control rate, linear interpolation to the servo rate.
 
 The clock is injected (lockstep simulated time or wall time), so the same loop drives simulated
-and real devices. Any device fault, safety violation or timeout ends the run in a safe hold (arm
+and real devices. Hardware gets one write per servo tick; simulated devices (`StagedServo`) get a
+period's interpolated targets at once and apply them tick by tick as physics steps, which gives the
+same run bit for bit at a fraction of the Python cost (`LoopConfig.stage_servo = False` turns it off).
+Any device fault, safety violation or timeout ends the run in a safe hold (arm
 stopped, hand holding its command) and is recorded; the log keeps everything up to it.
 """
 
@@ -16,7 +19,7 @@ import numpy as np
 
 from coorgrasp_rt.controller import Controller, grasp_outcome
 from coorgrasp_rt.guiding import ServoSegment
-from coorgrasp_rt.interfaces import ArmDevice, Clock, HandDevice, Recorder, TactileDevice
+from coorgrasp_rt.interfaces import ArmDevice, Clock, HandDevice, Recorder, StagedServo, TactileDevice
 from coorgrasp_rt.outcome import GraspOutcome
 from coorgrasp_rt.safety import SafetyLimits, SafetyViolation, check_command
 from coorgrasp_rt.types import ContactState, FloatArray, JointCommand, JointLimits, JointState, Observation, Phase
@@ -30,6 +33,7 @@ class LoopConfig:
     servo_rate_hz: float = 500.0
     state_log_rate_hz: float = 100.0
     max_duration_s: float = 30.0
+    stage_servo: bool = True  # simulated devices get a period's servo targets at once (False: a write per tick)
 
     def __post_init__(self) -> None:
         if not (0 < self.control_rate_hz <= self.servo_rate_hz):
@@ -138,6 +142,11 @@ class ControlLoop:
             self.arm.write(time, JointCommand(time, self.arm_names, q[: self.n_arm]))
         self.hand.write(time, JointCommand(time, self.hand_names, q[self.n_arm :]))
 
+    def _stage(self, times: FloatArray, q: FloatArray) -> None:
+        if self.arm is not None:
+            self.arm.stage(times, q[:, : self.n_arm])
+        self.hand.stage(times, q[:, self.n_arm :])
+
     def _record_state(self, time: float, arm: JointState | None, hand: JointState) -> None:
         if arm is not None:
             self.recorder.record("/arm/state", time, state_message(arm))
@@ -170,6 +179,9 @@ class ControlLoop:
         servo_dt = 1.0 / cfg.servo_rate_hz
         ticks = max(1, round(control_dt / servo_dt))
         log_dt = 1.0 / cfg.state_log_rate_hz
+        # Simulated devices take each period's servo targets at once (`StagedServo`); hardware gets a write per tick.
+        commanded = [d for d in (self.arm, self.hand) if d is not None]
+        staged = cfg.stage_servo and all(isinstance(d, StagedServo) for d in commanded)
         outcome = LoopOutcome(final_phase=Phase.APPROACH, steps=0)
         try:
             for device in self._devices():
@@ -218,13 +230,20 @@ class ControlLoop:
                     break
                 q_next = check_command(np.asarray(result.command, dtype=float), q_cmd, self.limits, self.safety)
                 segment = ServoSegment(q_cmd, q_next, time, time + control_dt)
+                tick_times = time + servo_dt * np.arange(1, ticks + 1)  # tick k ends at time + k·servo_dt
+                if staged:
+                    self._stage(tick_times, segment.at_times(tick_times))
                 for k in range(1, ticks + 1):
-                    tick_time = time + k * servo_dt
-                    self._write(tick_time, segment.at(tick_time))
-                    self.clock.sleep_until(tick_time)
+                    tick_time = float(tick_times[k - 1])
                     # between control steps the state is read only for the log; the last tick's state is
                     # the next observation's (read and logged there)
-                    if k < ticks and tick_time >= next_log - 1e-9:
+                    log_here = k < ticks and tick_time >= next_log - 1e-9
+                    if not staged:
+                        self._write(tick_time, segment.at(tick_time))
+                    elif not log_here and k < ticks:
+                        continue  # staged: physics runs on to the next tick that logs, or the period's end
+                    self.clock.sleep_until(tick_time)
+                    if log_here:
                         arm_state = self.arm.read(tick_time) if self.arm is not None else None
                         self._record_state(tick_time, arm_state, self.hand.read(tick_time))
                         next_log = max(next_log + log_dt, tick_time + 0.5 * log_dt)

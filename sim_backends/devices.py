@@ -2,8 +2,10 @@
 
 The arm and hand are joint-space PD (MuJoCo position actuators with the model's own kp/kv): a
 write sets the actuator targets, a read returns measured positions, velocities and actuator
-forces. The tactile device reports MuJoCo's ground-truth contacts. The clock advances physics, so
-simulated time runs as fast as the CPU allows while control code sees an ordinary clock.
+forces; `stage` hands over a whole control period's servo targets at once, which the world applies
+tick by tick as it steps (the loop's per-tick writes cost more than the physics they drive). The
+tactile device reports MuJoCo's ground-truth contacts. The clock advances physics, so simulated
+time runs as fast as the CPU allows while control code sees an ordinary clock.
 """
 
 from __future__ import annotations
@@ -55,6 +57,20 @@ class _SimJointGroup(LifecycleDevice):
             raise DeviceFault(self.name, f"command joints {command.names} do not match {self.joint_names}")
         q = np.minimum(np.maximum(command.position, self._lower), self._upper)  # finite (JointCommand checks)
         self.world.set_command(self.index, q)
+
+    def stage(self, times: np.ndarray, positions: np.ndarray) -> None:
+        """A control period's servo targets at once, row k from `times[k]` on (the `StagedServo` interface): the
+        same clipping and controls as a `write` per tick, without a command object and a call per tick."""
+        self.lifecycle.require(LifecycleState.ACTIVE)
+        times = np.asarray(times, dtype=float)
+        positions = np.asarray(positions, dtype=float)
+        if positions.shape != (len(times), len(self.joint_names)):
+            raise DeviceFault(self.name, f"staged targets of shape {positions.shape}, expected ({len(times)}, "
+                              f"{len(self.joint_names)})")
+        if not (np.isfinite(positions.sum()) and np.isfinite(times.sum())):
+            raise DeviceFault(self.name, "staged targets or times are not finite")
+        q = np.minimum(np.maximum(positions, self._lower), self._upper)
+        self.world.schedule_commands(self.index, times, q)
 
     def hold(self, time: float) -> None:
         """Keep the present command (hand) or stop where the arm is (arm)."""
@@ -123,10 +139,12 @@ class LockstepClock:
         return self.world.time
 
     def sleep_until(self, time: float) -> None:
-        dt = self.world.timestep
-        while self.world.time < time - 0.5 * dt:
-            self.world.step()
-            now = self.world.time
+        world, data = self.world, self.world.data  # one physics step per pass: no attribute chains in here
+        dt = world.timestep
+        limit = time - 0.5 * dt
+        while data.time < limit:
+            world.step()
+            now = data.time
             for period, callback, last in self._callbacks:
                 if now - last[0] >= period - 0.5 * dt:
                     last[0] = now

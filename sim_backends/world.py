@@ -47,6 +47,16 @@ class GroundTruthContact:
     geom_id: int = -1  # the hand geom's id (geoms of some models have no names)
 
 
+@dataclass
+class _CommandSchedule:
+    """Per servo tick (its end time [s]): the actuator controls and per-joint targets staged for it."""
+
+    times: FloatArray
+    ctrl: FloatArray
+    targets: FloatArray
+    current: int = -1  # the tick whose controls are applied (-1: none yet)
+
+
 class SimWorld:
     """The MuJoCo scene for one hand and object, with the robot's joints addressed by name."""
 
@@ -83,6 +93,7 @@ class SimWorld:
         }
         self._routing: dict[bytes, tuple] = {}  # set_command's joints → (direct joints, their actuators, tendons)
         self._target = np.zeros(len(self.joint_names))
+        self._schedule: _CommandSchedule | None = None  # staged servo ticks (`schedule_commands`)
         gain2 = self.actuator_coef**2
         self.kp = self.model.actuator_gainprm[self.actuator_index, 0].copy() * gain2
         self.kv = -self.model.actuator_biasprm[self.actuator_index, 2].copy() * gain2
@@ -99,11 +110,15 @@ class SimWorld:
         self._body_names = [self.model.body(b).name for b in range(self.model.nbody)]  # named access is slow
         self._geom_names = [self.model.geom(g).name for g in range(self.model.ngeom)]
         self._body_ids = {name: b for b, name in enumerate(self._body_names)}
+        self._body_masks: dict[tuple[str, ...], np.ndarray] = {}  # body-name lists → body-id masks, made once
+        self._elliptic = self.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
         self._is_object_geom = np.zeros(self.model.ngeom, dtype=bool)
         self._is_object_geom[list(self.object_geoms)] = True
         hand_bodies = {self.model.body(self.prefix + self.hand.palm_body).id}
         hand_bodies.update(b for b, name in enumerate(self._body_names) if name.startswith(self.prefix))
         self.hand_bodies = frozenset(hand_bodies)
+        self._is_hand_body = np.zeros(self.model.nbody, dtype=bool)
+        self._is_hand_body[list(hand_bodies)] = True
         self.pad_geoms = {self.model.geom(self.prefix + pad_geom_name(f)).id: f for f in self.hand.pads}
         self._force6 = np.zeros(6)
         if object_xy is not None:
@@ -168,7 +183,49 @@ class SimWorld:
         self.data.qvel[self.object_dof : self.object_dof + 6] = 0.0
 
     def step(self, n: int = 1) -> None:
-        mujoco.mj_step(self.model, self.data, nstep=n)
+        """Advance physics by `n` steps, applying each staged servo tick's controls before its steps."""
+        if self._schedule is None:
+            mujoco.mj_step(self.model, self.data, nstep=n)
+            return
+        for _ in range(n):
+            self._apply_schedule()
+            mujoco.mj_step(self.model, self.data)
+
+    def _apply_schedule(self) -> None:
+        """Set the controls of the tick the next step belongs to: the first tick ending after the step's midpoint
+        (a per-tick writer writes tick k, then steps while the time is short of its end by more than half a step)."""
+        schedule = self._schedule
+        assert schedule is not None
+        threshold = self.data.time + 0.5 * self.model.opt.timestep
+        times = schedule.times
+        k = max(schedule.current, 0)
+        while k < len(times) and times[k] <= threshold:
+            k += 1
+        if k >= len(times):  # past the last staged tick: its controls stay, as after a last write
+            self._schedule = None
+            return
+        if k != schedule.current:  # a new tick (a tick of several physics steps keeps its row)
+            self.data.ctrl[:] = schedule.ctrl[k]
+            self._target[:] = schedule.targets[k]
+            schedule.current = k
+
+    def schedule_commands(self, index: np.ndarray, times: FloatArray, targets: FloatArray) -> None:
+        """Stage joint targets for the coming servo ticks ending at `times` [s] (row k for tick k): what
+        `set_command` at each tick would do, applied by `step`. Groups staging the same ticks share one schedule;
+        any `set_command` cancels it."""
+        index = np.arange(len(self.joint_names))[index]
+        times = np.asarray(times, dtype=float)
+        schedule = self._schedule
+        if schedule is None or schedule.current >= 0 or not np.array_equal(schedule.times, times):
+            rows = len(times)
+            ctrl = np.repeat(self.data.ctrl[None, :], rows, axis=0)
+            schedule = self._schedule = _CommandSchedule(times.copy(), ctrl, np.repeat(self._target[None, :], rows, 0))
+        schedule.targets[:, index] = targets
+        direct, direct_actuators, groups = self._route(index)
+        schedule.ctrl[:, direct_actuators] = schedule.targets[:, direct]
+        for act, members in groups:
+            # the same sum as `set_command` (c₁q₁ + c₂q₂ + …, in order), so both paths give the same controls
+            schedule.ctrl[:, act] = (schedule.targets[:, members] * self.actuator_coef[members]).sum(axis=1)
 
     def joint_positions(self) -> FloatArray:
         return self.data.qpos[self.qpos_index].copy()
@@ -182,11 +239,20 @@ class SimWorld:
         return self.data.actuator_force[self.actuator_index] * self.actuator_coef
 
     def set_command(self, index: np.ndarray, q_d: FloatArray) -> None:
+        """Joint targets from now on (cancels any staged ticks)."""
+        self._schedule = None
+        index = np.arange(len(self.joint_names))[index]
+        self._target[index] = q_d
         if not self._tendon_groups:
             self.data.ctrl[self.actuator_index[index]] = q_d
             return
-        index = np.arange(len(self.joint_names))[index]
-        self._target[index] = q_d
+        direct, direct_actuators, groups = self._route(index)
+        self.data.ctrl[direct_actuators] = self._target[direct]
+        for act, members in groups:
+            self.data.ctrl[act] = float((self._target[members] * self.actuator_coef[members]).sum())
+
+    def _route(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[tuple[int, np.ndarray]]]:
+        """Commanded joints → (their directly actuated joints, those joints' actuators, the tendons they share)."""
         key = index.tobytes()
         routing = self._routing.get(key)
         if routing is None:  # devices command the same joints every tick: route them once
@@ -194,10 +260,7 @@ class SimWorld:
             direct = index[~self.coupled[index]]
             groups = [(a, m) for a, m in self._tendon_groups.items() if given.intersection(m.tolist())]
             routing = self._routing[key] = (direct, self.actuator_index[direct], groups)
-        direct, direct_actuators, groups = routing
-        self.data.ctrl[direct_actuators] = self._target[direct]
-        for act, members in groups:
-            self.data.ctrl[act] = float(self.actuator_coef[members] @ self._target[members])
+        return routing
 
     def command(self) -> FloatArray:
         out = self.data.ctrl[self.actuator_index].copy()
@@ -222,102 +285,150 @@ class SimWorld:
 
     def sliding_speeds(self, bodies: list[str]) -> dict[str, float]:
         """Per named body: the fastest tangential speed [m/s] of the object over it at their contact points
-        (0 where they do not touch). Rolling moves both points alike: only sliding counts."""
+        (0 where they do not touch). Rolling moves both points alike: only sliding counts.
+
+        The speeds are MuJoCo's own: an elliptic-cone contact's constraint rows are its frame's axes, so rows 1
+        and 2 of `efc_vel` (J·q̇ at the contact point, both bodies' motion included) are the relative tangential
+        velocity. Contacts without friction rows (frictionless, or no constraint) are left to `_kinematic_sliding`.
+        The study logs this every 5 ms from the lift on, so it works on the contact arrays as a batch."""
         out = dict.fromkeys(bodies, 0.0)
         ncon = self.data.ncon
         if ncon == 0:
             return out
-        # The study logs this every 5 ms from the lift on: contacts are picked with array views, each body's
-        # velocity is taken once, and the relative velocities of all contacts are computed in one batch.
-        wanted = {self._body_ids[name]: name for name in bodies}
-        geoms = self.data.contact.geom[:ncon]
-        first_is_object = self._is_object_geom[geoms[:, 0]]
-        other = np.where(first_is_object, geoms[:, 1], np.where(self._is_object_geom[geoms[:, 1]], geoms[:, 0], -1))
-        touching = [(i, int(self.model.geom_bodyid[g])) for i, g in enumerate(other.tolist()) if g >= 0]
-        touching = [(i, body) for i, body in touching if body in wanted]
-        if not touching:
+        contact = self.data.contact
+        rows, body_of = self._object_contacts(contact, ncon, self._wanted_mask(bodies))
+        if len(rows) == 0:
             return out
+        address = contact.efc_address[rows]
+        rowed = contact.dim[rows] >= 3
+        rowed &= address >= 0
+        speeds = np.zeros(len(rows))
+        if self._elliptic and rowed.all():
+            efc_vel = self.data.efc_vel
+            t1, t2 = efc_vel[address + 1], efc_vel[address + 2]
+            speeds = np.sqrt(t1 * t1 + t2 * t2)
+        else:
+            rowed &= self._elliptic
+            if rowed.any():
+                efc_vel = self.data.efc_vel
+                t1, t2 = efc_vel[address[rowed] + 1], efc_vel[address[rowed] + 2]
+                speeds[rowed] = np.sqrt(t1 * t1 + t2 * t2)
+            speeds[~rowed] = self._kinematic_sliding(rows[~rowed], body_of[~rowed])
+        names = self._body_names
+        for body, speed in zip(body_of.tolist(), speeds.tolist(), strict=True):
+            name = names[body]
+            if speed > out[name]:
+                out[name] = speed
+        return out
+
+    def _object_contacts(self, contact: object, ncon: int, body_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The contacts between the object and a body in `body_mask` (by body id): their rows and those bodies."""
+        geoms = contact.geom[:ncon]  # type: ignore[attr-defined]
+        other = geoms[:, 1].copy()
+        object_second = self._is_object_geom[other]
+        other[object_second] = geoms[object_second, 0]
+        object_first = self._is_object_geom[geoms[:, 0]]
+        touches = object_first ^ object_second  # the object and something else (not the object twice, not neither)
+        body_of = self.model.geom_bodyid[other]
+        rows = np.flatnonzero(touches & body_mask[body_of])
+        return rows, body_of[rows]
+
+    def _wanted_mask(self, bodies: list[str]) -> np.ndarray:
+        """Body ids → whether the body is one of `bodies` (looked up once per list)."""
+        key = tuple(bodies)
+        mask = self._body_masks.get(key)
+        if mask is None:
+            mask = self._body_masks[key] = np.zeros(self.model.nbody, dtype=bool)
+            mask[[self._body_ids[name] for name in bodies]] = True
+        return mask
+
+    def _kinematic_sliding(self, rows: np.ndarray, body_ids: np.ndarray) -> np.ndarray:
+        """Tangential speed of the object over each body at contacts `rows`, from the bodies' spatial velocities."""
         object_v = np.zeros(6)
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, self.object_body, object_v, 0)
-        velocities: dict[int, np.ndarray] = {}
-        for _, body in touching:
-            if body not in velocities:
-                velocities[body] = np.zeros(6)
-                mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, body, velocities[body], 0)
-        rows = [i for i, _ in touching]
-        body_ids = [body for _, body in touching]
+        body_v = np.zeros((len(rows), 6))
+        for i, body in enumerate(body_ids.tolist()):
+            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, body, body_v[i], 0)
         points = self.data.contact.pos[rows]
         normals = self.data.contact.frame[rows, :3]
-        body_v = np.array([velocities[b] for b in body_ids])
         v_object = object_v[3:] + cross_rows(object_v[:3], points - self.data.xpos[self.object_body])
         v_body = body_v[:, 3:] + cross_rows(body_v[:, :3], points - self.data.xpos[body_ids])
         relative = v_object - v_body
         tangential = relative - normals * (relative * normals).sum(axis=1, keepdims=True)
-        for body, speed in zip(body_ids, np.sqrt((tangential * tangential).sum(axis=1)).tolist(), strict=True):
-            out[wanted[body]] = max(out[wanted[body]], speed)
-        return out
+        return np.sqrt((tangential * tangential).sum(axis=1))
 
     def object_pose(self) -> Pose:
         adr = self.object_qpos
         return Pose(self.data.qpos[adr : adr + 3].copy(), self.data.qpos[adr + 3 : adr + 7].copy())
 
-    def hand_object_contacts(self) -> list[GroundTruthContact]:
-        """Every active hand–object contact with the force the hand applies on the object."""
-        out: list[GroundTruthContact] = []
+    def _hand_object_arrays(self) -> tuple[np.ndarray, ...]:
+        """Every active hand–object contact as arrays: hand geom and body ids, world positions, normals into the
+        object and the force [N] the hand applies on the object (world frame), in contact order."""
         model, data = self.model, self.data
         ncon = data.ncon
+        empty = np.zeros(0, dtype=int)
         if ncon == 0:
-            return out
-        # Logged every 20 ms and read by the simulated sensors: contacts are picked from the contact arrays
-        # (as in `sliding_speeds`) instead of one `MjContact` object each.
-        geoms = data.contact.geom[:ncon]
-        object_first = self._is_object_geom[geoms[:, 0]]
-        other = np.where(object_first, geoms[:, 1], np.where(self._is_object_geom[geoms[:, 1]], geoms[:, 0], -1))
-        positions, frames = data.contact.pos, data.contact.frame
-        for i, geom in enumerate(other.tolist()):
-            if geom < 0:
-                continue
-            body = int(model.geom_bodyid[geom])
-            if body not in self.hand_bodies:
-                continue
-            mujoco.mj_contactForce(model, data, i, self._force6)
-            frame = frames[i].reshape(3, 3)
-            # The contact frame's first axis points from geom1 to geom2, and mj_contactForce gives
-            # the force geom1 exerts on geom2 in that frame (normal component ≥ 0: repulsion).
-            force_world = frame.T @ self._force6[:3]
-            normal = frame[0].copy()
-            if object_first[i]:
-                # geom1 is the object: flip both so they describe the hand acting on the object.
-                normal = -normal
-                force_world = -force_world
-            out.append(
-                GroundTruthContact(
-                    link=self._body_names[body],
-                    geom=self._geom_names[geom],
-                    position=positions[i].copy(),
-                    normal=normal,
-                    force_world=force_world,
-                    geom_id=geom,
-                )
+            return empty, empty, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+        contact = data.contact
+        rows, bodies = self._object_contacts(contact, ncon, self._is_hand_body)
+        frames = contact.frame[rows].reshape(-1, 3, 3)
+        # The contact frame's first axis points from geom1 to geom2, and the contact force is the one geom1
+        # exerts on geom2 in that frame (normal component ≥ 0: repulsion). An elliptic cone's constraint rows
+        # are that frame's axes, so its force is `efc_force` as is (what mj_contactForce copies out).
+        local = np.zeros((len(rows), 3))
+        address, dims = contact.efc_address[rows], contact.dim[rows]
+        direct = (address >= 0) & (dims >= 3) & self._elliptic
+        if direct.any():
+            local[direct] = data.efc_force[address[direct][:, None] + np.arange(3)]
+        for i in np.flatnonzero(~direct).tolist():
+            mujoco.mj_contactForce(model, data, int(rows[i]), self._force6)
+            local[i] = self._force6[:3]
+        force_world = np.matmul(frames.transpose(0, 2, 1), local[:, :, None])[:, :, 0]
+        normals = frames[:, 0].copy()
+        geoms = contact.geom[rows]
+        flip = self._is_object_geom[geoms[:, 0]]  # geom1 is the object: flip both, to describe the hand on the object
+        normals[flip] = -normals[flip]
+        force_world[flip] = -force_world[flip]
+        return np.where(flip, geoms[:, 1], geoms[:, 0]), bodies, contact.pos[rows].copy(), normals, force_world
+
+    def hand_object_contacts(self) -> list[GroundTruthContact]:
+        """Every active hand–object contact with the force the hand applies on the object."""
+        geoms, bodies, positions, normals, forces = self._hand_object_arrays()
+        return [
+            GroundTruthContact(
+                link=self._body_names[b], geom=self._geom_names[g], position=p, normal=n, force_world=f, geom_id=g
             )
-        return out
+            for g, b, p, n, f in zip(geoms.tolist(), bodies.tolist(), positions, normals, forces, strict=True)
+        ]
+
+    def _contact_state_arrays(
+        self, pads_only: bool
+    ) -> tuple[list[str], list[str | None], FloatArray, list[FloatArray], list[FloatArray]]:
+        """Links, sensors, positions, frames [n; d; e] (n into the object) and frame forces of the contacts."""
+        geoms, bodies, positions, normals, forces = self._hand_object_arrays()
+        sensors = [self.pad_geoms.get(g) for g in geoms.tolist()]
+        links = [self._body_names[b] for b in bodies.tolist()]
+        if pads_only:
+            keep = [i for i, sensor in enumerate(sensors) if sensor is not None]
+            sensors, links = [sensors[i] for i in keep], [links[i] for i in keep]
+            positions, normals, forces = positions[keep], normals[keep], forces[keep]
+        frames = [contact_frame(n) for n in normals]
+        local = [frame @ f for frame, f in zip(frames, forces, strict=True)]
+        return links, sensors, positions, frames, local
 
     def contact_states(self, pads_only: bool = False) -> list[ContactState]:
         """Ground-truth contacts as controller-facing states (frame rows [n; d; e], n into the object)."""
-        states = []
-        for contact in self.hand_object_contacts():
-            geom = contact.geom_id if contact.geom_id >= 0 else self.model.geom(contact.geom).id
-            if pads_only and geom not in self.pad_geoms:
-                continue
-            frame = contact_frame(contact.normal)
-            states.append(
-                ContactState(
-                    time=self.time,
-                    link=contact.link,
-                    position=contact.position,
-                    frame=frame,
-                    force=frame @ contact.force_world,
-                    sensor=self.pad_geoms.get(geom),
-                )
-            )
-        return states
+        links, sensors, positions, frames, forces = self._contact_state_arrays(pads_only)
+        time = self.time
+        return [
+            ContactState(time=time, link=link, position=p, frame=frame, force=f, sensor=sensor)
+            for link, sensor, p, frame, f in zip(links, sensors, positions, frames, forces, strict=True)
+        ]
+
+    def contact_messages(self, pads_only: bool = False) -> list[dict]:
+        """`contact_states` as log messages (the loop's `contact_message` fields), without the state objects."""
+        links, sensors, positions, frames, forces = self._contact_state_arrays(pads_only)
+        return [
+            {"link": link, "sensor": sensor, "position": p, "frame": frame.tolist(), "force": f.tolist()}
+            for link, sensor, p, frame, f in zip(links, sensors, positions.tolist(), frames, forces, strict=True)
+        ]

@@ -21,7 +21,7 @@ from coorgrasp_rt import kernels
 from coorgrasp_rt.controller import GraspSequence, SequenceConfig
 from coorgrasp_rt.guiding import GuidingPath
 from coorgrasp_rt.kinematics import RobotKinematics
-from coorgrasp_rt.loop import ControlLoop, LoopConfig, LoopOutcome, contact_message
+from coorgrasp_rt.loop import ControlLoop, LoopConfig, LoopOutcome
 from coorgrasp_rt.mpc import BACKENDS, DEFAULT_BACKEND
 from coorgrasp_rt.outcome import GraspOutcome
 from coorgrasp_rt.types import GraspPlan, JointLimits, PlanError, loads_plan, parse_object, show
@@ -91,6 +91,7 @@ class DryRunConfig:
     pull: ObjectPull | None = None  # an external force on the object for a while (a tug during the hold)
     slip_control: bool = True  # CoorGrasp keeps closing the loop on touch during lift and hold
     hand_gains: str = "reference"  # floating hands' finger actuators and F_ub (`HAND_GAINS`); the UR5e ignores it
+    stage_servo: bool = True  # each period's servo targets staged at once (False: a write per tick, as hardware gets)
 
 
 def scenario_object(obj: Any, cfg: DryRunConfig) -> Any:
@@ -442,7 +443,7 @@ def record_ground_truth(world: SimWorld, clock: LockstepClock, recorder: Any) ->
     def log_ground_truth(t: float) -> None:
         pose = world.object_pose()
         recorder.record("/sim/object", t, {"position": pose.position.tolist(), "quaternion": pose.quaternion.tolist()})
-        recorder.record("/sim/contacts", t, {"contacts": [contact_message(c) for c in world.contact_states()]})
+        recorder.record("/sim/contacts", t, {"contacts": world.contact_messages()})
 
     log_ground_truth(world.time)
     clock.every(GROUND_TRUTH_PERIOD_S, log_ground_truth)
@@ -505,7 +506,9 @@ def wire_stack(cfg: DryRunConfig, scene: _Scene, clock: LockstepClock, recorder:
     controller = make_controller(
         cfg.method, scene.path, sequence, kinematics, limits, world, solver=cfg.solver, slip_control=cfg.slip_control
     )
-    loop_config = LoopConfig(control_rate_hz=cfg.control_rate_hz, max_duration_s=cfg.max_duration_s)
+    loop_config = LoopConfig(
+        control_rate_hz=cfg.control_rate_hz, max_duration_s=cfg.max_duration_s, stage_servo=cfg.stage_servo
+    )
     loop = ControlLoop(arm, hand, tactile, clock, controller, limits, recorder, loop_config)
     return controller, loop
 
