@@ -257,45 +257,41 @@ class DeployResult:
         }
 
 
-def run_deploy(
-    config_path: Path,
-    plan_path: Path,
-    yes: bool = False,
-    log: Path | None = None,
-    on_start: Callable[[], None] | None = None,
-    live: str | None = None,
-    live_wait_s: float = 0.0,
-) -> DeployResult:
-    """Run one grasp on the configured robot; returns how it ran (raises ConfigError).
+@dataclass(frozen=True)
+class _Prepared:
+    """A deploy run before anything moves: the validated config and plan, the connected stack, the controller."""
 
-    `live` ("[HOST:]PORT"): a Foxglove WebSocket server streams the log's channels while the robot runs (it never
-    holds up the loop); `live_wait_s` > 0 waits that long at most for a viewer before anything is configured.
-    """
+    cfg: DeployConfig
+    limits: JointLimits
+    path: GuidingPath
+    stack: Stack
+    controller: Any
+
+
+def prepare_deploy(config_path: Path, plan_path: Path) -> _Prepared:
+    """Load and check the config and the plan against each other, build the device stack and the controller."""
     cfg = load_config(config_path)
     limits = robot_limits(cfg.robot.hand)
     plan = load_plan(plan_path, limits, robot_workspace(cfg))
     if plan.hand != cfg.robot.hand:
         raise ConfigError(f"--plan {plan_path}: plan field 'hand': {plan.hand!r}, the robot has {cfg.robot.hand!r}")
     stack = build_stack(cfg)
-    clock = WallClock()
-    control_period = 1.0 / cfg.robot.control_rate_hz
     path = GuidingPath.from_plan(plan, limits, cfg.robot.control_rate_hz)
     sequence = GraspSequence(
-        stack.kinematics, limits, control_period, SequenceConfig(lift_height=cfg.robot.lift_height)
+        stack.kinematics, limits, 1.0 / cfg.robot.control_rate_hz, SequenceConfig(lift_height=cfg.robot.lift_height)
     )
     controller = build_controller(
         cfg.robot.method, path, sequence, stack.kinematics, limits, HANDS[cfg.robot.hand], stack.joint_stiffness,
         cfg.controller, joint_torque_limit=leap_torque_limit(cfg),
     )  # fmt: skip
-    log_path = log or Path(cfg.robot.log_dir) / f"deploy-{cfg.robot.method}-{wall.strftime('%Y%m%d-%H%M%S')}.mcap"
-    recorder = make_recorder(cfg, limits, log_path, live, live_wait_s)
-    recorder.record(
-        "/run/config",
-        clock.now(),
-        {"method": cfg.robot.method, "hand": cfg.robot.hand, "config": str(config_path), "plan": str(plan_path),
-         "control_rate_hz": cfg.robot.control_rate_hz, "lift_height_m": cfg.robot.lift_height,
-         "kp_source": joint_stiffness(cfg, limits)[1], "joint_names": list(limits.names)},
-    )  # fmt: skip
+    return _Prepared(cfg, limits, path, stack, controller)
+
+
+def operator_hooks(
+    run: _Prepared, clock: WallClock, plan_path: Path, yes: bool, on_start: Callable[[], None] | None
+) -> tuple[Callable[[], None], Callable[[], None]]:
+    """The loop's two hooks: once configured, zero the sensors and ask the operator; once active, move to the start."""
+    cfg, stack = run.cfg, run.stack
 
     def on_configured() -> None:
         # Zero the sensors while nothing touches them, then let a person confirm.
@@ -310,10 +306,39 @@ def run_deploy(
             raise NotConfirmed("not confirmed by the operator: nothing moved")
 
     def on_activated() -> None:
-        move_to(stack, clock, path.start, 1.0 / cfg.robot.servo_rate_hz)
+        move_to(stack, clock, run.path.start, 1.0 / cfg.robot.servo_rate_hz)
         if on_start is not None:
             on_start()
 
+    return on_configured, on_activated
+
+
+def run_deploy(
+    config_path: Path,
+    plan_path: Path,
+    yes: bool = False,
+    log: Path | None = None,
+    on_start: Callable[[], None] | None = None,
+    live: str | None = None,
+    live_wait_s: float = 0.0,
+) -> DeployResult:
+    """Run one grasp on the configured robot; returns how it ran (raises ConfigError).
+
+    `live` ("[HOST:]PORT"): a Foxglove WebSocket server streams the log's channels while the robot runs (it never
+    holds up the loop); `live_wait_s` > 0 waits that long at most for a viewer before anything is configured.
+    """
+    run = prepare_deploy(config_path, plan_path)
+    cfg, limits, stack, controller = run.cfg, run.limits, run.stack, run.controller
+    clock = WallClock()
+    log_path = log or Path(cfg.robot.log_dir) / f"deploy-{cfg.robot.method}-{wall.strftime('%Y%m%d-%H%M%S')}.mcap"
+    recorder = make_recorder(cfg, limits, log_path, live, live_wait_s)
+    recorder.record(
+        "/run/config",
+        clock.now(),
+        {"method": cfg.robot.method, "hand": cfg.robot.hand, "config": str(config_path), "plan": str(plan_path),
+         "control_rate_hz": cfg.robot.control_rate_hz, "lift_height_m": cfg.robot.lift_height,
+         "kp_source": joint_stiffness(cfg, limits)[1], "joint_names": list(limits.names)},
+    )  # fmt: skip
     loop = ControlLoop(
         stack.arm, stack.hand, stack.tactile, clock, controller, limits, recorder,
         LoopConfig(cfg.robot.control_rate_hz, cfg.robot.servo_rate_hz, max_duration_s=cfg.robot.max_duration_s),
@@ -325,12 +350,13 @@ def run_deploy(
         # start their threads (they inherit the priority); see tools.apps.rt_process for the measurements.
         with rt_process.realtime(cfg.robot.gc_freeze, cfg.robot.realtime_priority) as process:
             recorder.record("/run/process", clock.now(), process)
-            outcome = loop.run(on_configured, on_activated)
+            outcome = loop.run(*operator_hooks(run, clock, plan_path, yes, on_start))
     finally:
         signal.signal(signal.SIGTERM, previous)
         counters = device_counters(stack)
         recorder.record("/devices/counters", clock.now(), counters)
         recorder.close()
+    grasp = outcome.grasp
     return DeployResult(
         method=cfg.robot.method,
         final_phase=outcome.final_phase.value,
@@ -345,9 +371,9 @@ def run_deploy(
         device_counters=counters,
         process=process,
         log=Path(log_path),
-        outcome=None if outcome.grasp is None else outcome.grasp.outcome,
-        slip_mm=None if outcome.grasp is None else outcome.grasp.slip_mm,
-        outcome_reason=None if outcome.grasp is None else outcome.grasp.reason,
+        outcome=None if grasp is None else grasp.outcome,
+        slip_mm=None if grasp is None else grasp.slip_mm,
+        outcome_reason=None if grasp is None else grasp.reason,
     )
 
 
