@@ -13,12 +13,14 @@ import json
 import os
 import shutil
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 
 from tools.cli import build_parser
 from tools.cli.bench import cmd_grasps
+from tools.logs.mcap_log import load_topics
 from tools.study import engine, spec, store
 from tools.study import grasps as bench_grasps
 from tools.study.dataset import DatasetError, builtin_grasps, load_dataset, write_dataset
@@ -339,6 +341,32 @@ def test_hand_gains_in_ids_records_and_dataset_warning(tmp_path, capsys):
     assert exc.value.code == 2 and "--hand-gains" in capsys.readouterr().err
 
 
+def test_no_slip_control_runs_the_papers_frozen_lift(tmp_path):
+    """`--no-slip-control`: new ids and a recorded flag for the CoorGrasp family only; the default keeps its ids;
+    the episode really lifts frozen (no slip record in its controller steps); the resume command repeats it."""
+    leap = builtin_grasps(["leap"])[0]
+    for method in ("coorgrasp", "no-arm", "independent-forces"):
+        off = spec.make_spec(leap, method, slip_control=False)
+        assert off.id != spec.make_spec(leap, method).id and off.slip_control is False
+    for method in ("open-loop", "feedback"):  # no slip control to turn off: the same episode
+        assert spec.make_spec(leap, method, slip_control=False) == spec.make_spec(leap, method)
+    old = spec.episode_id("leap", "coorgrasp", leap.plan_sha256, (0.0, 0.0), 0.0, 0, "tac3d")
+    assert spec.make_spec(leap, "coorgrasp").id == old
+    frozen = asdict(spec.make_spec(leap, "coorgrasp", tactile="ideal", slip_control=False))
+    record = engine.run_spec(frozen, log_dir=str(tmp_path))
+    assert record["status"] == "ok" and record["slip_control"] is False
+    on = engine.run_spec(asdict(spec.make_spec(leap, "coorgrasp", tactile="ideal")), log_dir=str(tmp_path))
+    assert "slip_control" not in on
+
+    def slip_steps(log: str) -> int:
+        return sum(1 for r in load_topics(log)["/controller/step"] if r.message.get("slip"))
+
+    assert slip_steps(record["log"]) == 0 < slip_steps(on["log"])
+    cfg = spec.GraspsConfig(methods=("coorgrasp",), offsets=(0.0,), n=1, out=tmp_path / "o", slip_control=False)
+    assert "--no-slip-control" in bench_grasps.resume_command(cfg)
+    assert all(not e.slip_control for e in spec.plan_episodes(cfg).episodes)
+
+
 def test_directions_per_grasp_draws_from_the_seed(tmp_path):
     base = dict(methods=("coorgrasp", "open-loop"), n=3, offsets=(0.0, 0.02), directions=8, seed=5)
     drawn = spec.plan_episodes(spec.GraspsConfig(**base, directions_per_grasp=1)).episodes
@@ -349,3 +377,31 @@ def test_directions_per_grasp_draws_from_the_seed(tmp_path):
     assert {e.id for e in drawn} <= everything
     rc, _, err = run_cli(["--directions", "4", "--directions-per-grasp", "5", "--out", tmp_path])
     assert rc == 2 and "--directions-per-grasp 5" in err
+
+
+COMMITTED_STUDIES = [
+    path
+    for path in (Path(__file__).resolve().parents[2] / "docs").glob("study15k*")
+    if (path / "episodes.jsonl.gz").exists()
+]
+
+
+@pytest.mark.parametrize("study", COMMITTED_STUDIES, ids=lambda p: p.name)
+def test_committed_study_rerenders_exactly_and_matches_its_dataset(study, tmp_path):
+    """`bench grasps --report` on a copy of a committed study gives its committed report byte for byte, and every
+    episode's plan is in the committed dataset (same content hash)."""
+    import tarfile
+
+    copy = tmp_path / study.name
+    shutil.copytree(study, copy, ignore=shutil.ignore_patterns("dataset.tar.gz"))
+    rc, _, err = run_cli(["--report", copy])
+    assert rc == 0, err
+    for name in ("report.md", "report.json"):
+        assert (copy / name).read_bytes() == (study / name).read_bytes(), name
+    archive = study.parent / "study15k" / "dataset.tar.gz"
+    with tarfile.open(archive) as tar:
+        tar.extractall(tmp_path / "dataset", filter="data")
+    hashes = {e.plan_sha256 for e in load_dataset(tmp_path / "dataset" / "study15k_dataset")}
+    with gzip.open(study / "episodes.jsonl.gz", "rt") as f:
+        records = [json.loads(line) for line in f]
+    assert records and {r["plan_sha256"] for r in records} <= hashes

@@ -17,6 +17,8 @@ from coorgrasp_rt.types import JointLimits
 from robot_description.models import HandModel, hand_prefix
 
 METHODS = ("coorgrasp", "open-loop", "feedback", "no-arm", "independent-forces")
+SLIP_METHODS = ("coorgrasp", "no-arm", "independent-forces")
+"""Methods whose lift and hold run the slip control (the CoorGrasp controller and its ablations)."""
 
 COMPLIANT_HAND_FINAL_FORCE: dict[str, float] = {"allegro": 5.0, "shadow": 5.0}
 """F_ub [N] the closed-loop methods use on the simulated Allegro and Shadow instead of the paper's 10 / 15 N.

@@ -44,7 +44,7 @@ from sim_backends.world import SimWorld
 from tactile.filtering import FilterConfig
 from tactile.pipeline import PipelineConfig, TactilePipeline
 from tactile.source import PipelineContactSource
-from tools.apps.controllers import METHODS, build_controller, sim_joint_torque_limit
+from tools.apps.controllers import METHODS, SLIP_METHODS, build_controller, sim_joint_torque_limit
 from tools.apps.results import RunMetrics, StepTimes, TimeStats
 from tools.apps.workspace import check_object, check_robot, sim_workspace, table_problem, validate_plan
 from tools.logs.mcap_log import McapRecorder, MemoryRecorder, load_topics
@@ -58,8 +58,6 @@ GROUND_TRUTH_PERIOD_S = 0.02
 GRIP_TRUTH_PERIOD_S = 0.005
 """[s] The object-in-fingertip record (`/sim/grip`, the slip ground truth) is finer: slip onset to the
 controller's answer is counted in periods of a 100 Hz loop."""
-SLIP_METHODS = ("coorgrasp", "no-arm", "independent-forces")
-"""Methods whose lift and hold run the slip control (the CoorGrasp controller and its ablations)."""
 
 
 class InputError(ValueError):

@@ -121,6 +121,12 @@ def register(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     add_scenario_arguments(p)
     add_hand_gains_argument(p)
+    p.add_argument(
+        "--no-slip-control",
+        dest="slip_control",
+        action="store_false",
+        help="coorgrasp, no-arm, independent-forces: lift and hold with the hand frozen, as the paper does",
+    )
     p.set_defaults(func=cmd_grasps)
 
 
@@ -329,6 +335,7 @@ def cmd_grasps(args: argparse.Namespace, stop_after: int | None = None) -> int:
         pull=args.pull,
         hand_gains=args.hand_gains,
         directions_per_grasp=args.directions_per_grasp,
+        slip_control=args.slip_control,
     )
     try:
         stats, _ = run_grasps(cfg, stop_after=stop_after)

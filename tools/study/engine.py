@@ -31,6 +31,8 @@ def base_record(spec: dict[str, Any]) -> dict[str, Any]:
         if spec.get(key) is not None:
             record[key] = spec[key]
     record["hand_gains"] = spec.get("hand_gains") or "menagerie"  # older specs have none: they ran these
+    if spec.get("slip_control") is False:  # only where off: records of the default stay as they were
+        record["slip_control"] = False
     record["offset"] = list(spec["offset"])
     return record
 
@@ -69,6 +71,7 @@ def run_spec(spec: dict[str, Any], log_dir: str | None = None, log_name: str | N
                 object_friction=spec.get("object_friction"),
                 pull=parse_pull(spec["pull"]) if spec.get("pull") else None,
                 hand_gains=spec.get("hand_gains") or "menagerie",
+                slip_control=spec.get("slip_control", True),
             )
             result = run_dryrun(cfg).to_json()
     except Exception as exc:  # an episode that raises is an error record, not a dead run

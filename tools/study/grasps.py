@@ -143,6 +143,8 @@ def resume_command(cfg: GraspsConfig) -> str:
         args += ["--directions-per-grasp", str(cfg.directions_per_grasp)]
     if cfg.hand_gains != "reference":
         args += ["--hand-gains", cfg.hand_gains]
+    if not cfg.slip_control:
+        args.append("--no-slip-control")
     return shlex.join(args)
 
 

@@ -48,6 +48,7 @@ class EpisodeSpec:
     object_friction: float | None = None  # None: the plan's
     pull: str | None = None  # "FX,FY,FZ@T" (`--pull`); None: no pull
     hand_gains: str = "menagerie"  # floating hands' finger actuators (`--hand-gains`); older stores ran these
+    slip_control: bool = True  # CoorGrasp's slip-aware lift and hold (False: the paper's frozen lift)
 
 
 def clean(value: float) -> float:
@@ -67,7 +68,8 @@ def episode_id(
 ) -> str:
     """Stable id of an episode: hash of what determines it (not of paths or run order). The slip scenario
     (mass, friction, pull) enters only where set, so the ids of plain episodes stay what they were; so does
-    ``hand_gains`` (only when "reference": "menagerie" episodes keep the ids they had before the option)."""
+    ``hand_gains`` (only when "reference": "menagerie" episodes keep the ids they had before the option) and
+    ``slip_control`` (only when off)."""
     key: dict[str, Any] = {
         "hand": hand,
         "method": method,
@@ -77,7 +79,7 @@ def episode_id(
         "seed": int(seed),
         "tactile": tactile,
     }
-    default = {"hand_gains": "menagerie"}  # what episodes ran before the option: their ids stay
+    default = {"hand_gains": "menagerie", "slip_control": True}  # what episodes ran before the options: ids stay
     key.update({k: v for k, v in (scenario or {}).items() if v is not None and default.get(k) != v})
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -95,15 +97,23 @@ def make_spec(
     object_friction: float | None = None,
     pull: str | None = None,
     hand_gains: str = "menagerie",
+    slip_control: bool = True,
 ) -> EpisodeSpec:
     """The episode of one grasp (a `tools.study.dataset.GraspEntry`) under one method and perturbation.
 
     `distance` is the offset's nominal length (the study's `--offsets` value; default its norm).
-    `hand_gains` only applies to floating-base plans: on the UR5e it is recorded as "menagerie".
+    `hand_gains` only applies to floating-base plans: on the UR5e it is recorded as "menagerie"; `slip_control`
+    only to the CoorGrasp family (`SLIP_METHODS`): the other methods record it on, their episodes are the same.
     """
+    from tools.apps.controllers import SLIP_METHODS
+
     offset = (clean(offset[0]), clean(offset[1]))
     hand_gains = hand_gains if plan_arm(str(entry.plan)) == "floating" else "menagerie"
-    scenario = {"object_mass": object_mass, "object_friction": object_friction, "pull": pull, "hand_gains": hand_gains}
+    slip_control = bool(slip_control) or method not in SLIP_METHODS
+    scenario = {
+        "object_mass": object_mass, "object_friction": object_friction, "pull": pull, "hand_gains": hand_gains,
+        "slip_control": slip_control,
+    }  # fmt: skip
     return EpisodeSpec(
         episode_id(entry.hand, method, entry.plan_sha256, offset, noise, seed, tactile, scenario),
         entry.hand,
@@ -122,6 +132,7 @@ def make_spec(
         object_friction,
         pull,
         hand_gains,
+        slip_control,
     )
 
 
@@ -211,6 +222,7 @@ class GraspsConfig:
     object_friction: float | None = None
     pull: str | None = None
     hand_gains: str = "reference"  # the floating hands' finger actuators (`--hand-gains`): the paper's set-up
+    slip_control: bool = True  # `--no-slip-control`: the CoorGrasp family lifts with the hand frozen, as the paper
     directions_per_grasp: int | None = None  # run this many of the `directions`, drawn per grasp and method
 
 
@@ -287,7 +299,7 @@ def plan_episodes(cfg: GraspsConfig) -> Plan:
                                 continue  # `--directions-per-grasp`: only the drawn directions
                         spec = make_spec(
                             entry, method, offset, noise, seed, cfg.tactile, distance, direction, **scenario,
-                            hand_gains=cfg.hand_gains,
+                            hand_gains=cfg.hand_gains, slip_control=cfg.slip_control,
                         )  # fmt: skip
                         episodes.append(spec)
     if not hands:
