@@ -230,11 +230,11 @@ class ControlLoop:
                     break
                 q_next = check_command(np.asarray(result.command, dtype=float), q_cmd, self.limits, self.safety)
                 segment = ServoSegment(q_cmd, q_next, time, time + control_dt)
-                tick_times = time + servo_dt * np.arange(1, ticks + 1)  # tick k ends at time + k·servo_dt
-                if staged:
+                if staged:  # tick k ends at time + k·servo_dt (the same floats as the per-tick sum below)
+                    tick_times = time + servo_dt * np.arange(1, ticks + 1)
                     self._stage(tick_times, segment.at_times(tick_times))
                 for k in range(1, ticks + 1):
-                    tick_time = float(tick_times[k - 1])
+                    tick_time = time + k * servo_dt
                     # between control steps the state is read only for the log; the last tick's state is
                     # the next observation's (read and logged there)
                     log_here = k < ticks and tick_time >= next_log - 1e-9

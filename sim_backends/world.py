@@ -241,11 +241,11 @@ class SimWorld:
     def set_command(self, index: np.ndarray, q_d: FloatArray) -> None:
         """Joint targets from now on (cancels any staged ticks)."""
         self._schedule = None
-        index = np.arange(len(self.joint_names))[index]
         self._target[index] = q_d
         if not self._tendon_groups:
             self.data.ctrl[self.actuator_index[index]] = q_d
             return
+        index = np.arange(len(self.joint_names))[index]
         direct, direct_actuators, groups = self._route(index)
         self.data.ctrl[direct_actuators] = self._target[direct]
         for act, members in groups:

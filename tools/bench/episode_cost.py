@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-TIMING_FIELDS = {"wall_time_s", "episode_s", "solve_ms", "worker", "finished_at", "log", "plan"}  # plan: its path
+IGNORED_FIELDS = {"wall_time_s", "episode_s", "solve_ms", "worker", "finished_at", "log", "plan"}  # timing, paths
 
 _WORKER = r"""
 import json, sys, time
@@ -63,11 +63,11 @@ def run_tree(tree: Path, examples: Path) -> list[dict[str, Any]]:
 
 
 def differences(a: Any, b: Any, rtol: float, path: str = "") -> list[str]:
-    """Where two records differ beyond `rtol` (timing fields ignored)."""
+    """Where two records differ beyond `rtol` (timing and path fields ignored)."""
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
         for key in sorted(set(a) | set(b)):
-            if key in TIMING_FIELDS:
+            if key in IGNORED_FIELDS:
                 continue
             out += differences(a.get(key), b.get(key), rtol, f"{path}.{key}")
         return out
