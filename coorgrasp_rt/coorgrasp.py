@@ -339,11 +339,11 @@ class CoorGraspController:
         for i, link in enumerate(contacts.links):
             origin, rotation = self.kin.body_pose(link)
             pads[i] = rotation.T @ (contacts.positions[i] - origin)
-        if self.slip_detector is None:
+        if self.governor is None:
             slip = self.config.slip_config()
-            self.slip_detector = SlipDetector(slip, self.dt)
+            self.slip_detector = self.slip_detector or SlipDetector(slip, self.dt)
             self.governor = GripGovernor(slip, contacts.normal_sum, self.dt)
-        assert self.governor is not None
+        assert self.slip_detector is not None
         lifting = result.phase is Phase.LIFT
         signal = self.slip_detector.update(
             observation.time, contacts.links, contacts.frames, contacts.forces, pads, lifting=lifting
@@ -445,6 +445,9 @@ class CoorGraspController:
                 info["lift_reason"] = "F_des reached F_ub" if reached else "grasp timeout"
                 self.phase = Phase.LIFT
                 return self._lift_and_hold(observation, info)
+            if self.config.slip_control:  # the slip detector learns the sensing noise before the lift
+                self.slip_detector = self.slip_detector or SlipDetector(self.config.slip_config(), self.dt)
+                self.slip_detector.prime(contacts.links, contacts.frames, contacts.forces)
         try:
             if self.phase is Phase.APPROACH:
                 u, predicted = self._approach_increment(contacts, q_meas)

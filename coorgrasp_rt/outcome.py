@@ -141,7 +141,7 @@ class OutcomeEstimator:
         end = samples[-1]
         liftoff = self._liftoff(samples, carried)
         slip_lift = self._lift_slip(samples, liftoff)
-        slip_fall = self._fall(samples, load_ref, liftoff)
+        slip_fall = self._fall(samples, load_ref, liftoff, self.slip.noise_sigmas)
         slip_drift, saturated, lost = self._disturbance(samples, liftoff)
         slip_mm = 1e3 * (slip_lift + slip_fall + slip_drift)
         evidence = {
@@ -212,9 +212,10 @@ class OutcomeEstimator:
         return max(0.0, float(np.median(rises))) if rises else 0.0
 
     @staticmethod
-    def _fall(samples: list[_Sample], load_ref: FloatArray, liftoff: float | None) -> float:
+    def _fall(samples: list[_Sample], load_ref: FloatArray, liftoff: float | None, sigmas: float) -> float:
         """Distance [m] the object fell, in the hold (palm at rest), while the hand held up clearly less than
-        its weight: each such burst from rest, v̇ = g (1 − L_z / W); over once the hand holds it again."""
+        its weight (by more than `sigmas` σ of the load's noise): each such burst from rest,
+        v̇ = g (1 − L_z / W); over once the hand holds it again."""
         weight = float(load_ref[2])
         if weight <= MIN_GRIP_N or liftoff is None:
             return 0.0
@@ -222,7 +223,7 @@ class OutcomeEstimator:
         held = [s for s in samples if s.time >= liftoff and s.phase is not Phase.LIFT]  # the palm at rest
         for previous, sample in itertools.pairwise(held):
             dt = sample.time - previous.time
-            share = sample.load[2] / weight
+            share = (sample.load[2] + sigmas * sample.signal.noise) / weight  # a shortfall beyond the noise only
             if not (dt > 0 and math.isfinite(dt)) or sample.normal_sum < MIN_GRIP_N or share >= 1.0 - LOAD_DEADBAND:
                 velocity = 0.0
                 continue

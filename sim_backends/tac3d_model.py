@@ -242,9 +242,10 @@ class Tac3DModel:
             (sxx, sxy), (syx, syy) = second
             g = -np.array([syy * moment[0] - sxy * moment[1], sxx * moment[1] - syx * moment[0]]) / det
             tilt = 1.0 + d @ g
-            if tilt.min() >= 0.0:
-                w *= tilt
-                w /= w.sum()
+            tilted = w * tilt
+            tilted_total = float(tilted.sum())
+            if tilt.min() >= 0.0 and tilted_total > 0:  # a tilt that zeroes every pressed marker keeps w as is
+                w = tilted / tilted_total
         return w
 
     # -- frames -----------------------------------------------------------------------------------------------

@@ -9,7 +9,15 @@ import pytest
 from coorgrasp_rt.coorgrasp import MpcConfig
 from coorgrasp_rt.kinematics import RobotKinematics
 from coorgrasp_rt.outcome import GRAVITY, SLIPPED_MM, OutcomeEstimator
-from coorgrasp_rt.slip import GripGovernor, SlipConfig, SlipDetector, SlipSignal, net_force, xc330_torque_limit
+from coorgrasp_rt.slip import (
+    GripGovernor,
+    NoiseFloor,
+    SlipConfig,
+    SlipDetector,
+    SlipSignal,
+    net_force,
+    xc330_torque_limit,
+)
 from coorgrasp_rt.types import ArmState, ContactState, HandState, Observation, Phase
 
 # Two opposed fingertips, rows [n; d; e]: normals ±x into the object, d = +z (up) at both.
@@ -82,6 +90,63 @@ def test_a_load_that_falls_while_lifting_is_slip() -> None:
     assert quiet.slipping is None and still.mu == pytest.approx(0.3)
 
 
+def test_noise_floor_measures_white_noise_and_not_smooth_signals() -> None:
+    rng = np.random.default_rng(3)
+    floor = NoiseFloor(window=10.0, period=0.01)
+    for k in range(1000):  # a ramp on one axis, constants on the others, white noise σ = 0.4 on all
+        sigma = floor.update(np.array([0.02 * k, 5.0, 1.0]) + rng.normal(0.0, 0.4, 3))
+    assert sigma == pytest.approx(0.4, rel=0.1)
+    smooth = NoiseFloor(window=1.0, period=0.01)
+    for k in range(100):  # a lift's load coming on: a ramp and a slow swing, no noise
+        sigma = smooth.update(np.array([0.02 * k, 2.0 * np.sin(0.05 * k), 0.0]))
+    assert sigma < 1e-3
+    stepped = NoiseFloor(window=1.0, period=0.01)
+    for k in range(100):  # one step (a slip) in an otherwise quiet signal does not read as noise
+        sigma = stepped.update(np.array([0.0 if k < 50 else 3.0]))
+    assert sigma == 0.0
+    assert NoiseFloor(1.0, 0.1).update(1.0) == 0.0  # too few samples yet
+
+
+def noisy_lift(cfg: SlipConfig, seed: int, load: float, normal: float, sigma: float, steps: int = 100):
+    """A detector primed for 2 s, then `steps` lift steps at 10 Hz on readings with white noise σ per axis."""
+    rng = np.random.default_rng(seed)
+    detector = SlipDetector(cfg, period=0.1)
+    for _ in range(20):
+        detector.prime(("l", "r"), FRAMES, grip(normal, load) + rng.normal(0.0, sigma, (2, 3)))
+    readings = [grip(normal, load) + rng.normal(0.0, sigma, (2, 3)) for _ in range(steps)]
+    return [detector.update(0.1 * k, ("l", "r"), FRAMES, f, lifting=True) for k, f in enumerate(readings)]
+
+
+def test_sensing_noise_alone_is_not_slip() -> None:
+    # Table IV's noise at 0.2 on two 5 N contacts (σ 1 N per axis) carrying 1 N: ρ = 0.1, far inside κ μ̂ = 0.24
+    calm = noisy_lift(SlipConfig(), seed=1, load=1.0, normal=5.0, sigma=1.0)
+    assert not any(s.incipient or s.slipping for s in calm)
+    assert max(s.demand for s in calm) < 10.0  # never asks for more than the grip it has
+    assert np.median([s.noise for s in calm]) == pytest.approx(np.sqrt(2.0), rel=0.25)  # two contacts' noise
+    # the same readings taken as exact look like slip again and again
+    exact = noisy_lift(SlipConfig(noise_sigmas=0.0), seed=1, load=1.0, normal=5.0, sigma=1.0)
+    assert sum(s.incipient or s.slipping is not None for s in exact) > 10
+
+
+def test_a_load_beyond_the_cone_is_still_seen_through_noise() -> None:
+    # 5 N on 10 N of grip (ρ = 0.5, twice κ μ̂ = 0.24) under σ 0.2 N per axis: incipient at every step
+    loaded = noisy_lift(SlipConfig(), seed=2, load=5.0, normal=5.0, sigma=0.2, steps=20)
+    assert all(s.incipient for s in loaded)
+    assert min(s.demand for s in loaded) > 10.0  # and always asks for more grip than the 10 N it has
+
+
+def test_a_contact_flickering_in_noise_is_not_slip() -> None:
+    rng = np.random.default_rng(4)
+    detector = SlipDetector(SlipConfig(mu=0.3, margin=0.8), 0.1)
+    weak = np.array([[5.0, 0.8, 0.0], [0.4, 0.0, 0.0]])  # the right contact barely touches
+    sigma = 0.5 * np.linalg.norm(weak, axis=1, keepdims=True) * np.ones((2, 3))  # Table IV's noise at 0.5
+    for _ in range(20):
+        detector.prime(("l", "r"), FRAMES, weak + rng.normal(0.0, sigma))
+    detector.update(0.0, ("l", "r"), FRAMES, weak)
+    gone = detector.update(0.1, ("l",), FRAMES[:1], weak[:1])
+    assert gone.slipping is None and detector.mu == pytest.approx(0.3)
+
+
 def _signal(time: float, demand: float, normal_sum: float = 8.0) -> SlipSignal:
     return SlipSignal(time, 2, normal_sum, 1.0, 0.0, 0.1, 0.1, demand, 0.3, demand > normal_sum)
 
@@ -152,10 +217,13 @@ def estimator() -> OutcomeEstimator:
     return OutcomeEstimator(kinematics, np.array([1, 2]), DT, sensing_lag_s=0.0)
 
 
-def feed(est: OutcomeEstimator, t: float, phase: Phase, z: float, load: float, normal: float = 4.0) -> None:
-    """One step: the palm at height z, fingers pressed 0.01 rad into the object, contacts carrying `load` up."""
+def feed(est: OutcomeEstimator, t: float, phase: Phase, z: float, load: float, normal: float = 4.0, noise=None) -> None:
+    """One step: the palm at height z, fingers pressed 0.01 rad into the object, contacts carrying `load` up
+    (`noise`: a generator and σ [N] of white noise on each force axis)."""
     positions = ([-0.025, 0.0, z - 0.05], [0.025, 0.0, z - 0.05])
     forces = grip(normal, load)
+    if noise is not None:
+        forces = forces + noise[0].normal(0.0, noise[1], forces.shape)
     links = ("left", "right") if normal > 0 else ()
     contacts = tuple(ContactState(t, k, positions[i], FRAMES[i], forces[i]) for i, k in enumerate(links))
     hand = HandState(t, ("l", "r"), [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
@@ -163,24 +231,27 @@ def feed(est: OutcomeEstimator, t: float, phase: Phase, z: float, load: float, n
     est.update(phase, Observation(t, arm, hand, contacts), np.array([z, 0.01, 0.01]))
 
 
-def lift_and_hold(est: OutcomeEstimator, weight: float, slide_mm: float = 0.0, fall: tuple = ()) -> None:
+def lift_and_hold(
+    est: OutcomeEstimator, weight: float, slide_mm: float = 0.0, fall: tuple = (), noise: float = 0.0
+) -> None:
     """Load builds with the palm at rest (stick), or with it rising `slide_mm` first (fingers sliding along
     the resting object); then a 5 cm lift and a 0.5 s hold, with (start, steps, share) bursts of lighter load."""
     t, z = 0.0, 0.0
+    rng = (np.random.default_rng(5), noise) if noise else None
     for k in range(10):  # sliding: the palm rises, the load stays at half the weight
         z = slide_mm * 1e-3 * k / 9
-        feed(est, t, Phase.LIFT, z, 0.5 * weight if slide_mm else 0.0)
+        feed(est, t, Phase.LIFT, z, 0.5 * weight if slide_mm else 0.0, noise=rng)
         t += DT
     for k in range(10):  # the load builds to the weight with the palm at rest
-        feed(est, t, Phase.LIFT, z, weight * (k + 1) / 10)
+        feed(est, t, Phase.LIFT, z, weight * (k + 1) / 10, noise=rng)
         t += DT
     for _ in range(50):  # lifted and carried
         z += 0.001
-        feed(est, t, Phase.LIFT, z, weight)
+        feed(est, t, Phase.LIFT, z, weight, noise=rng)
         t += DT
     bursts = {start + i: share for start, steps, share in fall for i in range(steps)}
     for k in range(50):
-        feed(est, t, Phase.HOLD, z, weight * bursts.get(k, 1.0))
+        feed(est, t, Phase.HOLD, z, weight * bursts.get(k, 1.0), noise=rng)
         t += DT
 
 
@@ -209,6 +280,17 @@ def test_a_hold_below_the_weight_lets_the_object_fall(estimator: OutcomeEstimato
     quiet = OutcomeEstimator(estimator.kinematics, np.array([1, 2]), DT, sensing_lag_s=0.0)
     lift_and_hold(quiet, weight=1.0, fall=((20, 10, 0.9),))
     assert quiet.outcome().evidence["slip_fall_mm"] == 0.0
+
+
+def test_a_noisy_hold_of_the_weight_is_not_a_fall(estimator: OutcomeEstimator) -> None:
+    # σ 0.25 N per axis and contact (the net load's σ ≈ 0.35 N of a 1 N weight, beyond the ±15 % deadband)
+    lift_and_hold(estimator, weight=1.0, noise=0.25)
+    outcome = estimator.outcome()
+    assert outcome is not None and outcome.outcome == "held"
+    assert outcome.evidence["slip_fall_mm"] < 1.0
+    exact = OutcomeEstimator(estimator.kinematics, np.array([1, 2]), DT, SlipConfig(noise_sigmas=0.0), 0.0)
+    lift_and_hold(exact, weight=1.0, noise=0.25)  # the same readings taken as exact: noise reads as falls
+    assert exact.outcome().evidence["slip_fall_mm"] > SLIPPED_MM
 
 
 def test_contacts_gone_at_the_end_is_a_drop(estimator: OutcomeEstimator) -> None:

@@ -172,3 +172,12 @@ def test_an_untouched_pad_repeats_its_frame_until_the_bias_is_reset() -> None:
     assert not model.synthesize(0.3).forces.any()
     noisy = _model(marker_noise_std=1e-3, seed=5)  # random every frame: never repeated
     assert not np.array_equal(noisy.synthesize(0.0).forces, noisy.synthesize(0.1).forces)
+
+
+@pytest.mark.parametrize(
+    ("x", "y", "load"), [(0.0090, -0.00946, 0.055), (0.00924, -0.00950, 0.013), (0.00947, 0.00008, 0.032)]
+)
+def test_a_light_load_at_the_pad_edge_has_finite_weights(x: float, y: float, load: float) -> None:
+    # the centroid tilt can zero every pressed marker there; the weights then stay the untilted profile
+    w = Tac3DModel().marker_weights([x, y, 0.0], load)
+    assert np.all(np.isfinite(w)) and w.sum() == pytest.approx(1.0)

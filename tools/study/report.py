@@ -3,6 +3,8 @@ the markdown and JSON files of `coorgrasp bench grasps`, all from episode record
 
 `OUT/report.md`, `OUT/report.json`, `OUT/fig6.png` are rendered from the whole `OUT/episodes.jsonl`
 (the final record per id); errors are left out, and so are episodes whose pre-grasp already collided.
+Beside the paper's tables: the controller's own verdict (held / slipped / dropped, told from touch and
+joints) against the simulator's, per noise scale.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from coorgrasp_rt.outcome import OUTCOMES
 from tools.study.claims import evaluate
 from tools.study.claims import render as render_claims
 from tools.study.spec import METHOD_ORDER, PAPER_HANDS
@@ -115,6 +118,22 @@ def _order(rows: list[dict[str, Any]], keys: Sequence[str]) -> list[dict[str, An
     return sorted(rows, key=rank)
 
 
+def outcome_scores(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per noise scale: the verdict told from touch against the simulator's (episodes that have both)."""
+    rows = []
+    for noise in sorted({r["noise"] for r in records}):
+        pairs = [((r.get("slip_truth") or {}).get("outcome"), r.get("outcome")) for r in records if r["noise"] == noise]
+        pairs = [(truth, told) for truth, told in pairs if truth in OUTCOMES and told in OUTCOMES]
+        if not pairs:
+            continue
+        confusion = {truth: {told: 0 for told in OUTCOMES} for truth in OUTCOMES}
+        for truth, told in pairs:
+            confusion[truth][told] += 1
+        correct = sum(confusion[o][o] for o in OUTCOMES)
+        rows.append({"noise": noise, "episodes": len(pairs), "accuracy": correct / len(pairs), "confusion": confusion})
+    return rows
+
+
 def build_report(records: dict[str, dict[str, Any]], episodes_per_s: float | None = None) -> dict[str, Any]:
     """Table II, Fig. 6 and Table IV data from the final record per episode id."""
     all_records = list(records.values())
@@ -148,6 +167,7 @@ def build_report(records: dict[str, dict[str, Any]], episodes_per_s: float | Non
         "fig6": fig6,
         "fig6_by_hand": fig6_by_hand,
         "table4": table4,
+        "outcome": outcome_scores(kept),
     }
     report["claims"] = [verdict.to_json() for verdict in evaluate(report)]
     return report
@@ -222,6 +242,17 @@ def render_markdown(report: dict[str, Any]) -> str:
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for r in report["table4"]:
             lines.append("| " + " | ".join([f"{r['noise']:g}", f"{r['offset_m'] * 100:g} cm", *_cells(r)]) + " |")
+    if report.get("outcome"):
+        lines += ["", "## The outcome told from touch against ground truth (all methods)", ""]
+        header = ["Noise scale", "episodes", "accuracy (%)"] + [
+            f"{truth} told {'/'.join(OUTCOMES)}" for truth in OUTCOMES
+        ]
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for r in report["outcome"]:
+            told = ["/".join(str(r["confusion"][truth][o]) for o in OUTCOMES) for truth in OUTCOMES]
+            lines.append(
+                "| " + " | ".join([f"{r['noise']:g}", str(r["episodes"]), f"{100 * r['accuracy']:.1f}", *told]) + " |"
+            )
     lines += render_claims(report.get("claims", []))
     return "\n".join(lines) + "\n"
 
