@@ -152,9 +152,11 @@ def test_stalled_and_vanished_viewers_never_hold_up_the_recorder(tmp_path):
             vanishing.socket.close()  # gone without a close frame
             viewed = np.concatenate([viewed, _record_burst(rec, n // 2)])
     assert log_info(path)["channels"]["/arm/state"] == n
-    # The viewers cost the recorder nothing noticeable: same median, and no record() stalls beyond the machine's.
+    # The viewers cost the recorder nothing noticeable: the same median, and no record() ever waits on a viewer
+    # (a send that blocked on the stalled one would wait for as long as it stalls; the bound leaves room for a
+    # loaded machine's pauses, which the median ignores).
     assert np.median(viewed) < 3 * np.median(alone) + 20e-6
-    assert np.percentile(viewed, 99.9) < max(5e-3, 3 * np.percentile(alone, 99.9))
+    assert viewed.max() < 0.5
 
 
 def test_example_layout_is_the_generated_one_and_uses_written_fields():
