@@ -194,7 +194,7 @@ def print_dryrun_summary(result: DryRunResult) -> None:
         print(f"  approach → grasp at    {result.phase_switch_s:.2f} s")
     s = result.solve_ms
     print(
-        f"  MPC solve              median {s.median:.2f} ms, p99 {s.p99:.2f} ms, "
+        f"  MPC step               median {s.median:.2f} ms, p99 {s.p99:.2f} ms, "
         f"max {s.max:.2f} ms; fallbacks {result.fallbacks}"
         + ("" if result.kernels == "c" else "  (numpy arithmetic: the C kernels are not built)")
     )
