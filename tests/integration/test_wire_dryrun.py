@@ -15,10 +15,13 @@ def wire_run(tmp_path_factory):
 
 def test_wire_run_matches_the_in_process_run(wire_run, tmp_path):
     local = run_dryrun(DryRunConfig(log=tmp_path / "local.mcap"))
-    first_fault = wire_run.deploy.fault
-    if first_fault is not None:  # a genuine stall of the two-process set-up (see below): one more attempt
-        wire_run = run_wire_dryrun(log=tmp_path / "again-fault.mcap")
-    assert wire_run.deploy.fault is None and wire_run.success and local.success, (wire_run.deploy.fault, first_fault)
+    faults = []
+    for attempt in range(2):  # a genuine stall of the two-process set-up (see below): up to two more attempts
+        if wire_run.deploy.fault is None:
+            break
+        faults.append(wire_run.deploy.fault)  # e.g. an 85 ms RTDE gap while the VM's host pauses it
+        wire_run = run_wire_dryrun(log=tmp_path / f"again-fault-{attempt}.mcap")
+    assert wire_run.deploy.fault is None and wire_run.success and local.success, (wire_run.deploy.fault, faults)
     assert abs(wire_run.metrics.pos_err_mm - local.metrics.pos_err_mm) < 3.0
     assert abs(wire_run.metrics.rot_err_deg - local.metrics.rot_err_deg) < 3.0
     # Missed deadlines are real overruns (the loop re-anchors after one instead of counting every period until
