@@ -42,20 +42,29 @@ def contact_frame(normal: ArrayLike) -> FloatArray:
     the world axis least aligned with n, made orthogonal to n, and e = n × d, so the same normal always
     gives the same frame (tangential forces stay comparable between control steps).
     """
-    # Scalar arithmetic: this runs for every contact of every control step and simulator sample,
-    # where numpy's per-call overhead on 3-vectors dominates.
     x, y, z = (float(v) for v in np.asarray(normal, dtype=np.float64).reshape(3))
+    return np.array(contact_frame_rows(x, y, z))
+
+
+def contact_frame_rows(x: float, y: float, z: float) -> tuple[tuple[float, float, float], ...]:
+    """`contact_frame` of the normal (x, y, z) as three row tuples, in plain floats.
+
+    Scalar arithmetic: this runs for every contact of every control step and simulator sample, where
+    numpy's per-call overhead on 3-vectors costs more than the arithmetic (batching a handful of contacts
+    in numpy does not pay either).
+    """
     norm = math.sqrt(x * x + y * y + z * z)
     if not math.isfinite(norm) or norm < _EPS:
         raise ValueError(f"contact_frame: normal must be finite and non-zero, got {[x, y, z]}")
     x, y, z = x / norm, y / norm, z / norm
-    k = min(range(3), key=lambda i: abs((x, y, z)[i]))  # the world axis least aligned with n
+    ax, ay, az = abs(x), abs(y), abs(z)
+    k = (0 if ax <= az else 2) if ax <= ay else (1 if ay <= az else 2)  # the world axis least aligned with n
     c = (x, y, z)[k]
     d = [-c * x, -c * y, -c * z]
     d[k] += 1.0
     dn = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
     dx, dy, dz = d[0] / dn, d[1] / dn, d[2] / dn
-    return np.array([[x, y, z], [dx, dy, dz], [y * dz - z * dy, z * dx - x * dz, x * dy - y * dx]])
+    return (x, y, z), (dx, dy, dz), (y * dz - z * dy, z * dx - x * dz, x * dy - y * dx)
 
 
 def skew(v: ArrayLike) -> FloatArray:

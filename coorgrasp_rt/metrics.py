@@ -16,6 +16,9 @@ import numpy as np
 from coorgrasp_rt.contact import normalized_wrench_norm
 from coorgrasp_rt.types import FloatArray
 
+WRENCH_WINDOW_S = 0.5
+"""The wrench metric averages the contacts of this long [s] before the lift starts."""
+
 
 @dataclass(frozen=True)
 class GraspMetrics:
@@ -54,7 +57,7 @@ def grasp_metrics(
     wrench_times: FloatArray,
     wrench_values: FloatArray,
     height_tolerance: float = 0.03,
-    window: float = 0.5,
+    window: float = WRENCH_WINDOW_S,
 ) -> GraspMetrics:
     """Metrics of one run; `wrench_values` may hold NaN where no contact existed."""
     p0, q0 = object_positions[0], object_quaternions[0]

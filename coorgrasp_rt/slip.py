@@ -150,7 +150,18 @@ class NoiseFloor:
         if len(self._samples) < 3:
             return 0.0
         x = np.array(self._samples)
-        return float(np.median(np.abs(x[2:] - 2.0 * x[1:-1] + x[:-2]))) * MAD_TO_SIGMA_D2
+        return _median(np.abs(x[2:] - 2.0 * x[1:-1] + x[:-2])) * MAD_TO_SIGMA_D2
+
+
+def _median(values: FloatArray) -> float:
+    """`np.median` of all of `values` (the same float, NaN if any is NaN) at a tenth of its cost on a few dozen
+    values: the noise floors take several medians every control step."""
+    ordered = np.sort(values, axis=None)  # NaN sorts last
+    n = ordered.size
+    if n == 0 or math.isnan(ordered[-1]):
+        return math.nan
+    middle = n // 2
+    return float(ordered[middle]) if n % 2 else (float(ordered[middle - 1]) + float(ordered[middle])) / 2.0
 
 
 def _force_scale(forces: FloatArray) -> float:

@@ -15,12 +15,13 @@ stiffness), `joint_efforts()` its share cᵢ·F of the tendon force F.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
-from coorgrasp_rt.contact import contact_frame
+from coorgrasp_rt.contact import contact_frame_rows
 from coorgrasp_rt.types import ContactState, FloatArray, ObjectSpec, Pose
 from robot_description.models import (
     HANDS,
@@ -47,6 +48,9 @@ class GroundTruthContact:
     geom_id: int = -1  # the hand geom's id (geoms of some models have no names)
 
 
+_XYZ = np.arange(3)  # a contact's three constraint rows from its address
+
+
 @dataclass
 class _CommandSchedule:
     """Per servo tick (its end time [s]): the actuator controls and per-joint targets staged for it."""
@@ -55,6 +59,10 @@ class _CommandSchedule:
     ctrl: FloatArray
     targets: FloatArray
     current: int = -1  # the tick whose controls are applied (-1: none yet)
+    ends: list[float] = field(default_factory=list)  # `times` as floats, for the per-step comparisons
+
+    def __post_init__(self) -> None:
+        self.ends = self.times.tolist()
 
 
 class SimWorld:
@@ -110,17 +118,21 @@ class SimWorld:
         self._body_names = [self.model.body(b).name for b in range(self.model.nbody)]  # named access is slow
         self._geom_names = [self.model.geom(g).name for g in range(self.model.ngeom)]
         self._body_ids = {name: b for b, name in enumerate(self._body_names)}
-        self._body_masks: dict[tuple[str, ...], np.ndarray] = {}  # body-name lists → body-id masks, made once
+        self._body_masks: dict[tuple[str, ...], list[bool]] = {}  # body-name lists → body-id masks, made once
         self._elliptic = self.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
         self._is_object_geom = np.zeros(self.model.ngeom, dtype=bool)
         self._is_object_geom[list(self.object_geoms)] = True
         hand_bodies = {self.model.body(self.prefix + self.hand.palm_body).id}
         hand_bodies.update(b for b, name in enumerate(self._body_names) if name.startswith(self.prefix))
         self.hand_bodies = frozenset(hand_bodies)
-        self._is_hand_body = np.zeros(self.model.nbody, dtype=bool)
-        self._is_hand_body[list(hand_bodies)] = True
+        # Plain lists for the per-contact loops of the ground truth (a handful of contacts, sampled every 5 ms:
+        # numpy's per-call cost on arrays that small is several times the work).
+        self._is_hand_body = [b in hand_bodies for b in range(self.model.nbody)]
+        self._is_object_geom_list = self._is_object_geom.tolist()
+        self._geom_body = self.model.geom_bodyid.tolist()
         self.pad_geoms = {self.model.geom(self.prefix + pad_geom_name(f)).id: f for f in self.hand.pads}
         self._force6 = np.zeros(6)
+        self._half_step = 0.5 * self.model.opt.timestep
         if object_xy is not None:
             self.place_object(object_xy)
         mujoco.mj_forward(self.model, self.data)
@@ -187,21 +199,23 @@ class SimWorld:
         if self._schedule is None:
             mujoco.mj_step(self.model, self.data, nstep=n)
             return
+        model, data, apply, mj_step = self.model, self.data, self._apply_schedule, mujoco.mj_step
         for _ in range(n):
-            self._apply_schedule()
-            mujoco.mj_step(self.model, self.data)
+            apply()
+            mj_step(model, data)
 
     def _apply_schedule(self) -> None:
         """Set the controls of the tick the next step belongs to: the first tick ending after the step's midpoint
         (a per-tick writer writes tick k, then steps while the time is short of its end by more than half a step)."""
         schedule = self._schedule
         assert schedule is not None
-        threshold = self.data.time + 0.5 * self.model.opt.timestep
-        times = schedule.times
+        threshold = self.data.time + self._half_step
+        ends = schedule.ends
+        last = len(ends)
         k = max(schedule.current, 0)
-        while k < len(times) and times[k] <= threshold:
+        while k < last and ends[k] <= threshold:
             k += 1
-        if k >= len(times):  # past the last staged tick: its controls stay, as after a last write
+        if k == last:  # past the last staged tick: its controls stay, as after a last write
             self._schedule = None
             return
         if k != schedule.current:  # a new tick (a tick of several physics steps keeps its row)
@@ -273,16 +287,6 @@ class SimWorld:
         self.data.xfrc_applied[self.object_body, :3] = force
         self.data.xfrc_applied[self.object_body, 3:] = 0.0
 
-    def object_in_bodies(self, bodies: list[str]) -> dict[str, list[float]]:
-        """The object's origin [m] in the frame of each named body: constant while the object sticks to it."""
-        out = {}
-        origin = self.data.xpos[self.object_body]
-        for name in bodies:
-            body = self._body_ids[name]
-            rotation = self.data.xmat[body].reshape(3, 3)
-            out[name] = (rotation.T @ (origin - self.data.xpos[body])).tolist()
-        return out
-
     def sliding_speeds(self, bodies: list[str]) -> dict[str, float]:
         """Per named body: the fastest tangential speed [m/s] of the object over it at their contact points
         (0 where they do not touch). Rolling moves both points alike: only sliding counts.
@@ -290,56 +294,64 @@ class SimWorld:
         The speeds are MuJoCo's own: an elliptic-cone contact's constraint rows are its frame's axes, so rows 1
         and 2 of `efc_vel` (J·q̇ at the contact point, both bodies' motion included) are the relative tangential
         velocity. Contacts without friction rows (frictionless, or no constraint) are left to `_kinematic_sliding`.
-        The study logs this every 5 ms from the lift on, so it works on the contact arrays as a batch."""
+        The study logs this every 5 ms from the lift on, so it reads the contact arrays once and loops over the
+        few contacts in plain Python."""
         out = dict.fromkeys(bodies, 0.0)
-        ncon = self.data.ncon
+        data = self.data
+        ncon = data.ncon
         if ncon == 0:
             return out
-        contact = self.data.contact
-        rows, body_of = self._object_contacts(contact, ncon, self._wanted_mask(bodies))
-        if len(rows) == 0:
+        contact = data.contact
+        rows, body_of, _, _ = self._object_contacts(contact, ncon, self._wanted_mask(bodies))
+        if not rows:
             return out
-        address = contact.efc_address[rows]
-        rowed = contact.dim[rows] >= 3
-        rowed &= address >= 0
-        speeds = np.zeros(len(rows))
-        if self._elliptic and rowed.all():
-            efc_vel = self.data.efc_vel
-            t1, t2 = efc_vel[address + 1], efc_vel[address + 2]
-            speeds = np.sqrt(t1 * t1 + t2 * t2)
-        else:
-            rowed &= self._elliptic
-            if rowed.any():
-                efc_vel = self.data.efc_vel
-                t1, t2 = efc_vel[address[rowed] + 1], efc_vel[address[rowed] + 2]
-                speeds[rowed] = np.sqrt(t1 * t1 + t2 * t2)
-            speeds[~rowed] = self._kinematic_sliding(rows[~rowed], body_of[~rowed])
         names = self._body_names
-        for body, speed in zip(body_of.tolist(), speeds.tolist(), strict=True):
+        kinematic: list[tuple[int, int]] = []  # (row, body) of contacts without friction rows
+        address, dims, efc_vel = contact.efc_address[:ncon].tolist(), contact.dim[:ncon].tolist(), data.efc_vel
+        for i, body in zip(rows, body_of, strict=True):
+            if self._elliptic and dims[i] >= 3 and address[i] >= 0:
+                t1, t2 = float(efc_vel[address[i] + 1]), float(efc_vel[address[i] + 2])
+                speed = math.sqrt(t1 * t1 + t2 * t2)
+            else:
+                kinematic.append((i, body))
+                continue
             name = names[body]
             if speed > out[name]:
                 out[name] = speed
+        if kinematic:  # from the bodies' motion
+            found, found_bodies = np.array(kinematic).T
+            speeds = self._kinematic_sliding(found, found_bodies)
+            for body, speed in zip(found_bodies.tolist(), speeds.tolist(), strict=True):
+                if speed > out[names[body]]:
+                    out[names[body]] = speed
         return out
 
-    def _object_contacts(self, contact: object, ncon: int, body_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The contacts between the object and a body in `body_mask` (by body id): their rows and those bodies."""
-        geoms = contact.geom[:ncon]  # type: ignore[attr-defined]
-        other = geoms[:, 1].copy()
-        object_second = self._is_object_geom[other]
-        other[object_second] = geoms[object_second, 0]
-        object_first = self._is_object_geom[geoms[:, 0]]
-        touches = object_first ^ object_second  # the object and something else (not the object twice, not neither)
-        body_of = self.model.geom_bodyid[other]
-        rows = np.flatnonzero(touches & body_mask[body_of])
-        return rows, body_of[rows]
+    def _object_contacts(
+        self, contact: object, ncon: int, body_mask: list[bool]
+    ) -> tuple[list[int], list[int], list[int], list[bool]]:
+        """The contacts between the object and a body in `body_mask` (by body id): their rows, those bodies,
+        their geoms, and whether the object is the contact's geom1."""
+        is_object, geom_body = self._is_object_geom_list, self._geom_body
+        rows, bodies, geoms, object_first = [], [], [], []
+        for i, (g1, g2) in enumerate(contact.geom[:ncon].tolist()):  # type: ignore[attr-defined]
+            first, second = is_object[g1], is_object[g2]
+            if first != second:  # the object and something else (not the object twice, not neither)
+                other = g2 if first else g1
+                body = geom_body[other]
+                if body_mask[body]:
+                    rows.append(i)
+                    bodies.append(body)
+                    geoms.append(other)
+                    object_first.append(first)
+        return rows, bodies, geoms, object_first
 
-    def _wanted_mask(self, bodies: list[str]) -> np.ndarray:
+    def _wanted_mask(self, bodies: list[str]) -> list[bool]:
         """Body ids → whether the body is one of `bodies` (looked up once per list)."""
         key = tuple(bodies)
         mask = self._body_masks.get(key)
         if mask is None:
-            mask = self._body_masks[key] = np.zeros(self.model.nbody, dtype=bool)
-            mask[[self._body_ids[name] for name in bodies]] = True
+            wanted = {self._body_ids[name] for name in bodies}
+            mask = self._body_masks[key] = [b in wanted for b in range(self.model.nbody)]
         return mask
 
     def _kinematic_sliding(self, rows: np.ndarray, body_ids: np.ndarray) -> np.ndarray:
@@ -370,26 +382,33 @@ class SimWorld:
         if ncon == 0:
             return empty, empty, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
         contact = data.contact
-        rows, bodies = self._object_contacts(contact, ncon, self._is_hand_body)
+        found, bodies, geoms, object_first = self._object_contacts(contact, ncon, self._is_hand_body)
+        if not found:
+            return empty, empty, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+        rows = np.array(found)
         frames = contact.frame[rows].reshape(-1, 3, 3)
         # The contact frame's first axis points from geom1 to geom2, and the contact force is the one geom1
         # exerts on geom2 in that frame (normal component ≥ 0: repulsion). An elliptic cone's constraint rows
         # are that frame's axes, so its force is `efc_force` as is (what mj_contactForce copies out).
-        local = np.zeros((len(rows), 3))
-        address, dims = contact.efc_address[rows], contact.dim[rows]
-        direct = (address >= 0) & (dims >= 3) & self._elliptic
-        if direct.any():
-            local[direct] = data.efc_force[address[direct][:, None] + np.arange(3)]
-        for i in np.flatnonzero(~direct).tolist():
-            mujoco.mj_contactForce(model, data, int(rows[i]), self._force6)
-            local[i] = self._force6[:3]
+        address, dims = contact.efc_address[:ncon].tolist(), contact.dim[:ncon].tolist()
+        direct = [self._elliptic and dims[i] >= 3 and address[i] >= 0 for i in found]
+        local = np.zeros((len(found), 3))
+        if all(direct):
+            local[:] = data.efc_force[np.array([address[i] for i in found])[:, None] + _XYZ]
+        else:
+            for j, (i, rowed) in enumerate(zip(found, direct, strict=True)):
+                if rowed:
+                    local[j] = data.efc_force[address[i] : address[i] + 3]
+                else:
+                    mujoco.mj_contactForce(model, data, i, self._force6)
+                    local[j] = self._force6[:3]
         force_world = np.matmul(frames.transpose(0, 2, 1), local[:, :, None])[:, :, 0]
         normals = frames[:, 0].copy()
-        geoms = contact.geom[rows]
-        flip = self._is_object_geom[geoms[:, 0]]  # geom1 is the object: flip both, to describe the hand on the object
-        normals[flip] = -normals[flip]
-        force_world[flip] = -force_world[flip]
-        return np.where(flip, geoms[:, 1], geoms[:, 0]), bodies, contact.pos[rows].copy(), normals, force_world
+        if any(object_first):  # geom1 is the object: flip both, to describe the hand on the object
+            flip = np.array(object_first)
+            normals[flip] = -normals[flip]
+            force_world[flip] = -force_world[flip]
+        return np.array(geoms), np.array(bodies), contact.pos[rows], normals, force_world
 
     def hand_object_contacts(self) -> list[GroundTruthContact]:
         """Every active hand–object contact with the force the hand applies on the object."""
@@ -403,8 +422,9 @@ class SimWorld:
 
     def _contact_state_arrays(
         self, pads_only: bool
-    ) -> tuple[list[str], list[str | None], FloatArray, list[FloatArray], list[FloatArray]]:
-        """Links, sensors, positions, frames [n; d; e] (n into the object) and frame forces of the contacts."""
+    ) -> tuple[list[str], list[str | None], FloatArray, FloatArray, FloatArray]:
+        """Links, sensors, positions (m × 3), frames [n; d; e] (m × 3 × 3, n into the object) and frame forces
+        (m × 3) of the contacts, batched (the same floats as a frame and a product per contact)."""
         geoms, bodies, positions, normals, forces = self._hand_object_arrays()
         sensors = [self.pad_geoms.get(g) for g in geoms.tolist()]
         links = [self._body_names[b] for b in bodies.tolist()]
@@ -412,8 +432,9 @@ class SimWorld:
             keep = [i for i, sensor in enumerate(sensors) if sensor is not None]
             sensors, links = [sensors[i] for i in keep], [links[i] for i in keep]
             positions, normals, forces = positions[keep], normals[keep], forces[keep]
-        frames = [contact_frame(n) for n in normals]
-        local = [frame @ f for frame, f in zip(frames, forces, strict=True)]
+        rows = [contact_frame_rows(*n) for n in normals.tolist()]
+        frames = np.array(rows).reshape(-1, 3, 3)
+        local = np.matmul(frames, forces[:, :, None])[:, :, 0]  # the same floats as `frame @ f` per contact
         return links, sensors, positions, frames, local
 
     def contact_states(self, pads_only: bool = False) -> list[ContactState]:
@@ -429,6 +450,8 @@ class SimWorld:
         """`contact_states` as log messages (the loop's `contact_message` fields), without the state objects."""
         links, sensors, positions, frames, forces = self._contact_state_arrays(pads_only)
         return [
-            {"link": link, "sensor": sensor, "position": p, "frame": frame.tolist(), "force": f.tolist()}
-            for link, sensor, p, frame, f in zip(links, sensors, positions.tolist(), frames, forces, strict=True)
+            {"link": link, "sensor": sensor, "position": p, "frame": frame, "force": f}
+            for link, sensor, p, frame, f in zip(
+                links, sensors, positions.tolist(), frames.tolist(), forces.tolist(), strict=True
+            )
         ]

@@ -29,6 +29,23 @@ def test_contact_frame_is_right_handed_orthonormal_and_deterministic() -> None:
         contact_frame([0.0, 0.0, 0.0])
 
 
+def test_contact_frame_tangent_is_the_least_aligned_world_axis_first_of_ties() -> None:
+    """d starts from the world axis least aligned with n; of equally aligned axes, the first (x, then y)."""
+    cases = [
+        ([0, 0, 1], [1, 0, 0]),
+        ([1, 0, 0], [0, 1, 0]),
+        ([0, -2, 0], [1, 0, 0]),
+        ([1, 1, 0], [0, 0, 1]),
+        ([1, 1, 1], [1, 0, 0]),
+        ([0.1, -3, 0.1], [1, 0, 0]),
+        ([3, 0.2, -0.1], [0, 0, 1]),
+    ]
+    for normal, axis in cases:
+        n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+        expected = np.asarray(axis, dtype=float) - n * (n @ axis)
+        np.testing.assert_allclose(contact_frame(normal)[1], expected / np.linalg.norm(expected), atol=1e-15)
+
+
 def test_grasp_matrix_moments_are_in_newton_centimetres() -> None:
     positions = np.array([[0.02, 0.0, 0.0], [-0.02, 0.0, 0.0]])
     frames = np.stack([contact_frame([0, 1, 0]), contact_frame([0, 1, 0])])

@@ -107,6 +107,19 @@ def test_noise_floor_measures_white_noise_and_not_smooth_signals() -> None:
     assert NoiseFloor(1.0, 0.1).update(1.0) == 0.0  # too few samples yet
 
 
+def test_the_noise_floors_median_is_numpys_to_the_last_bit() -> None:
+    """The floors' sort-based median returns np.median's float (odd and even counts, ties, NaN)."""
+    from coorgrasp_rt.slip import _median
+
+    rng = np.random.default_rng(11)
+    for trial in range(2000):
+        values = np.abs(rng.normal(size=(int(rng.integers(1, 40)), int(rng.integers(1, 4))))) * 10 ** rng.uniform(-3, 3)
+        if trial % 5 == 0:
+            values = np.round(values, 1)  # ties
+        assert _median(values) == np.median(values)
+    assert np.isnan(_median(np.array([[1.0, np.nan], [2.0, 3.0]])))
+
+
 def noisy_lift(cfg: SlipConfig, seed: int, load: float, normal: float, sigma: float, steps: int = 100):
     """A detector primed for 2 s, then `steps` lift steps at 10 Hz on readings with white noise σ per axis."""
     rng = np.random.default_rng(seed)

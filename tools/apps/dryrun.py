@@ -80,7 +80,9 @@ class DryRunConfig:
     tactile_noise: float = 0.0
     video: Path | None = None
     arm: str | None = None  # "ur5e" or "floating" (the reference's 6-DoF base); None: the plan's
-    log_mode: str = "mcap"  # "memory": keep the streams in memory only (batch evaluation; no file)
+    # "memory": keep the streams in memory only (batch evaluation; no file). Joint states are then logged once
+    # per control period, not at 100 Hz: nothing but a viewer reads them, and the reads split the physics.
+    log_mode: str = "mcap"
     solver: str = DEFAULT_BACKEND  # the MPC's QP backend: "daqp" or "osqp"
     live: str | None = None  # "[HOST:]PORT": stream the log's channels to Foxglove; the run then goes at real time
     live_wait_s: float = 10.0  # with `live`: wait this long at most for a viewer before the run starts
@@ -475,7 +477,7 @@ class GripTruthRecorder:
 
     def _log(self, time: float) -> None:
         world, links = self.world, self.pad_links
-        message = {"object_in_link": world.object_in_bodies(links), "sliding": world.sliding_speeds(links)}
+        message = {"sliding": world.sliding_speeds(links)}
         self.recorder.record("/sim/grip", time, message)
 
 
@@ -504,8 +506,12 @@ def wire_stack(cfg: DryRunConfig, scene: _Scene, clock: LockstepClock, recorder:
     controller = make_controller(
         cfg.method, scene.path, sequence, kinematics, limits, world, solver=cfg.solver, slip_control=cfg.slip_control
     )
+    state_log_rate_hz = cfg.control_rate_hz if cfg.log_mode == "memory" else LoopConfig.state_log_rate_hz
     loop_config = LoopConfig(
-        control_rate_hz=cfg.control_rate_hz, max_duration_s=cfg.max_duration_s, stage_servo=cfg.stage_servo
+        control_rate_hz=cfg.control_rate_hz,
+        state_log_rate_hz=state_log_rate_hz,
+        max_duration_s=cfg.max_duration_s,
+        stage_servo=cfg.stage_servo,
     )
     loop = ControlLoop(arm, hand, tactile, clock, controller, limits, recorder, loop_config)
     return controller, loop

@@ -338,10 +338,10 @@ class SimServer:
         )
 
     def _log_grip(self, pads: list[str]) -> None:
-        """The object in every fingertip's frame: the slip ground truth (`tools.logs.slip_truth`)."""
+        """The object's sliding speed over every fingertip: the slip ground truth (`tools.logs.slip_truth`)."""
         assert self.truth is not None
         with self.rt.lock:
-            grip = {"object_in_link": self.world.object_in_bodies(pads), "sliding": self.world.sliding_speeds(pads)}
+            grip = {"sliding": self.world.sliding_speeds(pads)}
         self.truth.record("/sim/grip", wall.monotonic(), grip)
 
     def pull(self, force: Any, duration_s: Any = PULL_DURATION_S) -> dict[str, Any]:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coorgrasp_rt.metrics import GraspMetrics, grasp_metrics, wrench_of_contacts
+from coorgrasp_rt.metrics import WRENCH_WINDOW_S, GraspMetrics, grasp_metrics, wrench_of_contacts
 from tools.logs.mcap_log import load_topics
 
 
@@ -44,6 +44,9 @@ def metrics_from_topics(topics: dict, source: str, height_tolerance: float = 0.0
     quaternions = np.array([r.message["quaternion"] for r in objects], dtype=float)
     starts = phase_starts(topics.get("/controller/step", []))
     contacts = topics.get("/sim/contacts", [])
+    lift = starts.get("lift")
+    if lift is not None:  # only the window before the lift is averaged: the rest need not be computed
+        contacts = [r for r in contacts if lift - WRENCH_WINDOW_S <= r.time < lift]
     wrench_times = np.array([r.time for r in contacts])
     values = [wrench_of_contacts(r.message["contacts"]) for r in contacts]
     wrench_values = np.array([np.nan if v is None else v for v in values], dtype=float)
@@ -57,4 +60,5 @@ def metrics_from_topics(topics: dict, source: str, height_tolerance: float = 0.0
         wrench_times=wrench_times,
         wrench_values=wrench_values,
         height_tolerance=height_tolerance,
+        window=WRENCH_WINDOW_S,
     )

@@ -92,7 +92,7 @@ def slip_truth(topics: dict[str, list[Any]], pad_links: tuple[str, ...] | None =
     t0 = steps[0].time
     contacts = topics.get("/sim/contacts", [])
     at_lift = _last_before(contacts, lift)
-    links = pad_links or tuple(grip[0].message["object_in_link"])
+    links = pad_links or tuple(grip[0].message["sliding"])
     touching = sorted({c["link"] for c in at_lift.message["contacts"]} & set(links)) if at_lift else []
     if not touching:
         return SlipTruth("dropped", None, None)
