@@ -59,7 +59,7 @@ class _CommandSchedule:
     ctrl: FloatArray
     targets: FloatArray
     current: int = -1  # the tick whose controls are applied (-1: none yet)
-    ends: list[float] = field(default_factory=list)  # `times` as floats, for the per-step comparisons
+    ends: list[float] = field(init=False, repr=False)  # `times` as floats, for the per-step comparisons
 
     def __post_init__(self) -> None:
         self.ends = self.times.tolist()
@@ -120,15 +120,13 @@ class SimWorld:
         self._body_ids = {name: b for b, name in enumerate(self._body_names)}
         self._body_masks: dict[tuple[str, ...], list[bool]] = {}  # body-name lists → body-id masks, made once
         self._elliptic = self.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
-        self._is_object_geom = np.zeros(self.model.ngeom, dtype=bool)
-        self._is_object_geom[list(self.object_geoms)] = True
         hand_bodies = {self.model.body(self.prefix + self.hand.palm_body).id}
         hand_bodies.update(b for b, name in enumerate(self._body_names) if name.startswith(self.prefix))
         self.hand_bodies = frozenset(hand_bodies)
         # Plain lists for the per-contact loops of the ground truth (a handful of contacts, sampled every 5 ms:
         # numpy's per-call cost on arrays that small is several times the work).
         self._is_hand_body = [b in hand_bodies for b in range(self.model.nbody)]
-        self._is_object_geom_list = self._is_object_geom.tolist()
+        self._is_object_geom = [g in self.object_geoms for g in range(self.model.ngeom)]
         self._geom_body = self.model.geom_bodyid.tolist()
         self.pad_geoms = {self.model.geom(self.prefix + pad_geom_name(f)).id: f for f in self.hand.pads}
         self._force6 = np.zeros(6)
@@ -309,12 +307,11 @@ class SimWorld:
         kinematic: list[tuple[int, int]] = []  # (row, body) of contacts without friction rows
         address, dims, efc_vel = contact.efc_address[:ncon].tolist(), contact.dim[:ncon].tolist(), data.efc_vel
         for i, body in zip(rows, body_of, strict=True):
-            if self._elliptic and dims[i] >= 3 and address[i] >= 0:
-                t1, t2 = float(efc_vel[address[i] + 1]), float(efc_vel[address[i] + 2])
-                speed = math.sqrt(t1 * t1 + t2 * t2)
-            else:
+            if not (self._elliptic and dims[i] >= 3 and address[i] >= 0):
                 kinematic.append((i, body))
                 continue
+            t1, t2 = float(efc_vel[address[i] + 1]), float(efc_vel[address[i] + 2])
+            speed = math.sqrt(t1 * t1 + t2 * t2)
             name = names[body]
             if speed > out[name]:
                 out[name] = speed
@@ -331,7 +328,7 @@ class SimWorld:
     ) -> tuple[list[int], list[int], list[int], list[bool]]:
         """The contacts between the object and a body in `body_mask` (by body id): their rows, those bodies,
         their geoms, and whether the object is the contact's geom1."""
-        is_object, geom_body = self._is_object_geom_list, self._geom_body
+        is_object, geom_body = self._is_object_geom, self._geom_body
         rows, bodies, geoms, object_first = [], [], [], []
         for i, (g1, g2) in enumerate(contact.geom[:ncon].tolist()):  # type: ignore[attr-defined]
             first, second = is_object[g1], is_object[g2]
@@ -391,17 +388,14 @@ class SimWorld:
         # exerts on geom2 in that frame (normal component ≥ 0: repulsion). An elliptic cone's constraint rows
         # are that frame's axes, so its force is `efc_force` as is (what mj_contactForce copies out).
         address, dims = contact.efc_address[:ncon].tolist(), contact.dim[:ncon].tolist()
-        direct = [self._elliptic and dims[i] >= 3 and address[i] >= 0 for i in found]
+        rowed = [self._elliptic and dims[i] >= 3 and address[i] >= 0 for i in found]
         local = np.zeros((len(found), 3))
-        if all(direct):
-            local[:] = data.efc_force[np.array([address[i] for i in found])[:, None] + _XYZ]
-        else:
-            for j, (i, rowed) in enumerate(zip(found, direct, strict=True)):
-                if rowed:
-                    local[j] = data.efc_force[address[i] : address[i] + 3]
-                else:
-                    mujoco.mj_contactForce(model, data, i, self._force6)
-                    local[j] = self._force6[:3]
+        direct = [j for j, r in enumerate(rowed) if r]
+        if direct:
+            local[direct] = data.efc_force[np.array([address[found[j]] for j in direct])[:, None] + _XYZ]
+        for j in (j for j, r in enumerate(rowed) if not r):
+            mujoco.mj_contactForce(model, data, found[j], self._force6)
+            local[j] = self._force6[:3]
         force_world = np.matmul(frames.transpose(0, 2, 1), local[:, :, None])[:, :, 0]
         normals = frames[:, 0].copy()
         if any(object_first):  # geom1 is the object: flip both, to describe the hand on the object

@@ -37,9 +37,10 @@ def _check(world: SimWorld, seen: dict) -> None:
     force6 = np.zeros(6)
     for i in range(data.ncon):
         g1, g2 = data.contact.geom[i]
-        if world._is_object_geom[g1] == world._is_object_geom[g2]:
+        object_first = g1 in world.object_geoms
+        if object_first == (g2 in world.object_geoms):
             continue
-        hand_geom = g2 if world._is_object_geom[g1] else g1
+        hand_geom = g2 if object_first else g1
         body = int(model.geom_bodyid[hand_geom])
         name = model.body(body).name
         if name in expected:
@@ -48,7 +49,7 @@ def _check(world: SimWorld, seen: dict) -> None:
         if body in world.hand_bodies:
             mujoco.mj_contactForce(model, data, i, force6)
             frame = data.contact.frame[i].reshape(3, 3)
-            force = frame.T @ force6[:3] * (-1.0 if world._is_object_geom[g1] else 1.0)
+            force = frame.T @ force6[:3] * (-1.0 if object_first else 1.0)
             np.testing.assert_array_equal(contacts[listed].force_world, force)
             np.testing.assert_array_equal(contacts[listed].position, data.contact.pos[i])
             assert contacts[listed].geom_id == hand_geom
