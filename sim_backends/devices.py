@@ -65,8 +65,10 @@ class _SimJointGroup(LifecycleDevice):
         times = np.asarray(times, dtype=float)
         positions = np.asarray(positions, dtype=float)
         if positions.shape != (len(times), len(self.joint_names)):
-            raise DeviceFault(self.name, f"staged targets of shape {positions.shape}, expected ({len(times)}, "
-                              f"{len(self.joint_names)})")
+            raise DeviceFault(
+                self.name,
+                f"staged targets of shape {positions.shape}, expected ({len(times)}, {len(self.joint_names)})",
+            )
         if not (np.isfinite(positions.sum()) and np.isfinite(times.sum())):
             raise DeviceFault(self.name, "staged targets or times are not finite")
         q = np.minimum(np.maximum(positions, self._lower), self._upper)

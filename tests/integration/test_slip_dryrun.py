@@ -39,6 +39,23 @@ def test_the_frozen_lift_drops_it_and_says_so(heavy) -> None:
     assert without["success"] is False
     assert without["slip_truth"]["outcome"] == "dropped"
     assert without["outcome"] == "dropped"
+    # the box's pads are vertical: carrying 3.9 N at μ 0.4 needs 9.8 N of grip, more than the 8 N it kept
+    assert without["slip_truth"]["required_grip_n"] == pytest.approx(0.4 * 9.81 / 0.4, rel=0.02)
+    assert without["slip_truth"]["grip_bound_n"] is None  # the frozen lift has no bound of its own
+
+
+def test_a_tug_over_the_wire_is_applied_and_scored_with_its_load() -> None:
+    """`dryrun --wire --pull`: `sim serve` applies the tug, logs it, and a drop is scored with the tug's load."""
+    out = run_json(
+        ["dryrun", "--wire", "--json", "--object", "sphere", "--object-mass", "0.4", "--object-friction", "0.4",
+         "--pull", "0,0,-2@7.4"]
+    )  # fmt: skip
+    assert out["scenario"]["pull"]["applied"] is not None
+    truth = out["slip_truth"]
+    assert truth["outcome"] in ("held", "slipped", "dropped") and out["outcome"] in ("held", "slipped", "dropped")
+    if truth["outcome"] == "dropped":
+        # 5.9 N with the tug at μ 0.4 needs ≥ 14.8 N even with ideal pads (the weight alone: 9.8 N)
+        assert truth["required_grip_n"] > 14.8 and truth["grip_bound_n"] > 8.0
 
 
 def test_slip_control_holds_it_and_tells_it_right(heavy) -> None:

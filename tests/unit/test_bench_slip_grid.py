@@ -43,3 +43,32 @@ def test_axes_replace_the_defaults(monkeypatch):
     assert len(cases) == 1 * 2 * len(slip.FRICTIONS) * 2 * 3
     assert {c.friction for c in cases} == set(slip.FRICTIONS)
     assert {c.pull for c in cases} == {None, "1,0,0@6.8"}
+
+
+def fake_record(control: bool, truth: str, beyond: bool = False, **over) -> dict:
+    """One run's record as `run_case` writes it (the fields `summarize` reads)."""
+    return {
+        "object": "box", "mass": 0.4, "friction": 0.4, "pull": None, "slip_control": control, "rate_hz": 10.0,
+        "success": truth == "held", "pos_err_mm": 1.0, "rot_err_deg": 1.0, "outcome": truth,
+        "truth_outcome": truth, "truth_slip_mm": 1.0 if truth == "held" else 40.0, "onset_s": None,
+        "latency_periods": None, "at_limit": False, "required_grip_n": 10.0,
+        "grip_bound_n": 18.0 if control else None, "beyond_bound": beyond, **over,
+    }  # fmt: skip
+
+
+def test_drops_beyond_the_grip_bound_are_counted_apart_and_the_frozen_lift_has_none():
+    records = [
+        fake_record(True, "held"),
+        fake_record(True, "held"),
+        fake_record(True, "dropped", beyond=True),
+        fake_record(True, "dropped"),
+        fake_record(False, "dropped"),
+        fake_record(False, "held"),
+    ]
+    summary = slip.summarize(records)
+    assert summary["with"]["dropped"] == 2 and summary["with"]["dropped_beyond_bound"] == 1
+    assert summary["with"]["sr"] == 50.0 and summary["with"]["sr_within_bound"] == pytest.approx(200 / 3)
+    assert summary["without"]["dropped_beyond_bound"] is None and summary["without"]["sr_within_bound"] is None
+    table = slip.markdown(summary)
+    assert "| with | 4 | 50.0 | 1.0 | 2 | 1 | 66.7 |" in table
+    assert "| without | 2 | 50.0 | 1.0 | 1 | – | – |" in table

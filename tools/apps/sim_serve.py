@@ -244,7 +244,8 @@ class SimServer:
         self.options = options
         self.can = can_transport() if options.hand == "allegro" else None
         arm = "floating" if options.hand == "allegro" else "ur5e"
-        self.world = SimWorld(options.hand, scenario_object(options), arm=arm)
+        self.object = scenario_object(options)
+        self.world = SimWorld(options.hand, self.object, arm=arm)
         q0, object_xy = start_pose(options, self.world)
         self.world.reset(q0, object_xy)
         self.world.step(round(0.1 / self.world.timestep))  # let the object settle
@@ -290,7 +291,9 @@ class SimServer:
         self.tac3d = Tac3DSenders(
             self.rt, self.sensors, target=(options.host, options.tac3d_port), source_host=options.host
         )
-        if self.truth is not None:
+        if self.truth is not None:  # the scene once (what scoring needs of the object), then the state
+            scene = {"object": {"kind": self.object.kind, "mass": self.object.mass, "friction": self.object.friction}}
+            self.truth.record("/sim/scene", wall.monotonic(), scene)
             self.rt.every(TRUTH_PERIOD_S, self._log_truth)
             pads = sorted({self.world.model.body(self.world.model.geom_bodyid[g]).name for g in self.world.pad_geoms})
             self.rt.every(GRIP_PERIOD_S, lambda _t: self._log_grip(pads))
@@ -353,6 +356,8 @@ class SimServer:
         with self.rt.lock:
             schedule_pull(self.rt, self.world, pull, origin=self.world.time)
             record = {"force_n": list(pull.force), "duration_s": pull.duration, "sim_time": self.world.time}
+            if self.truth is not None:
+                self.truth.record("/sim/pull", wall.monotonic(), record)
         self.pulls.append(record)
         return record
 

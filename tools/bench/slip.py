@@ -4,8 +4,10 @@ Every case is one in-process dry run (simulated Tac3D, built-in plans) of the Co
 run with slip control and with the paper's frozen hand; the slip-controlled ones run again at 100 Hz.
 From each run: success (paper §V), the simulator's slip of the object in the fingertips during lift and
 hold and its onset, the controller's first grip-force increase after that onset, and the controller's
-own verdict (held / slipped / dropped, from touch and joints) against the simulator's.
-Reported: success rate and mean slip with and without slip control, the latency from slip onset to
+own verdict (held / slipped / dropped, from touch and joints) against the simulator's, and whether any grip
+within the controller's bound could have carried the load at the simulated friction (`SlipTruth.beyond_bound`).
+Reported: success rate and mean slip with and without slip control (and without the drops beyond the
+bound), the latency from slip onset to
 the force increase in control periods (p50, p99) at 10 and 100 Hz, the outcome's confusion table and
 accuracy, and the two targets' cells (0.4 kg at μ 0.4; the normal 0.1 kg cases).
 """
@@ -92,6 +94,9 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         "onset_s": None if truth is None else truth.onset_s,
         "latency_periods": None if truth is None else truth.latency_periods,
         "at_limit": False if truth is None else truth.at_limit,
+        "required_grip_n": None if truth is None else truth.required_grip_n,
+        "grip_bound_n": None if truth is None else truth.grip_bound_n,
+        "beyond_bound": False if truth is None else truth.beyond_bound,
         "wall_time_s": result.wall_time_s,
     }
 
@@ -107,13 +112,19 @@ def _mean(values: Sequence[float | None]) -> float | None:
 
 def side(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Success rate [%] and the mean slip [mm] of the objects still carried at the end (a drop's
-    "slip" is the whole fall), with the number of runs and drops."""
+    "slip" is the whole fall), with the number of runs and drops; of the drops, those no grip within the
+    controller's bound could have prevented (`SlipTruth.beyond_bound`), and the success rate without them."""
     carried = [r["truth_slip_mm"] for r in records if r["truth_outcome"] in ("held", "slipped")]
+    bounded = any(r.get("grip_bound_n") is not None for r in records)  # the frozen lift has no bound: None
     return {
         "sr": _rate(records),
         "slip_mm_mean": _mean(carried),
         "runs": len(records),
         "dropped": sum(r["truth_outcome"] == "dropped" for r in records),
+        "dropped_beyond_bound": (
+            sum(r["truth_outcome"] == "dropped" and bool(r.get("beyond_bound")) for r in records) if bounded else None
+        ),
+        "sr_within_bound": _rate([r for r in records if not r.get("beyond_bound")]) if bounded else None,
     }
 
 
@@ -191,24 +202,37 @@ def _fmt(value: Any, spec: str = ".1f") -> str:
     return "–" if value is None else format(value, spec)
 
 
+def _bound_cell(side_: dict[str, Any]) -> str:
+    """The drops beyond the grip bound and the SR without them (the frozen lift has no bound: –)."""
+    beyond = side_["dropped_beyond_bound"]
+    return f"{'–' if beyond is None else beyond} | {_fmt(side_['sr_within_bound'])}"
+
+
 def markdown(summary: dict[str, Any]) -> str:
     """The report as markdown tables (what docs/results.md shows)."""
     accuracy_ = summary["outcome_accuracy"]
-    lines = ["| slip control | runs | SR (%) | slip (mm, carried) | dropped |", "|---|---|---|---|---|"]
+    lines = [
+        "| slip control | runs | SR (%) | slip (mm, carried) | dropped | beyond the grip bound | SR within it (%) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for label in ("with", "without"):
         s = summary[label]
-        lines.append(f"| {label} | {s['runs']} | {_fmt(s['sr'])} | {_fmt(s['slip_mm_mean'])} | {s['dropped']} |")
+        lines.append(
+            f"| {label} | {s['runs']} | {_fmt(s['sr'])} | {_fmt(s['slip_mm_mean'])} | {s['dropped']} | "
+            f"{_bound_cell(s)} |"
+        )
     lines += [
         "",
-        "| target cell | slip control | runs | SR (%) | slip (mm) | pos. (mm) | rot. (°) |",
-        "|---|---|---|---|---|---|---|",
+        "| target cell | slip control | runs | SR (%) | slip (mm) | pos. (mm) | rot. (°) | beyond the grip bound |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, c in summary["targets"].items():
         for label in ("with", "without"):
             s = c[label]
+            beyond = "–" if s["dropped_beyond_bound"] is None else s["dropped_beyond_bound"]
             lines.append(
                 f"| {name} | {label} | {s['runs']} | {_fmt(s['sr'])} | {_fmt(s['slip_mm_mean'])} | "
-                f"{_fmt(s['pos_err_mm'])} | {_fmt(s['rot_err_deg'])} |"
+                f"{_fmt(s['pos_err_mm'])} | {_fmt(s['rot_err_deg'])} | {beyond} |"
             )
     lines += [
         "",

@@ -12,6 +12,7 @@ from tools.cli.common import EXIT_FAULT, EXIT_INPUT, EXIT_OK, error, fmt, planar
 if TYPE_CHECKING:
     from tools.apps.dryrun import DryRunResult
     from tools.apps.wire_dryrun import WireDryRunResult
+    from tools.logs.slip_truth import SlipTruth
 
 
 def register(sub: Any) -> None:
@@ -185,9 +186,7 @@ def print_dryrun_summary(result: DryRunResult) -> None:
     print(f"  lifted                 {m.lift_m * 100:8.1f} cm")
     grasp = result.grasp
     print_grasp_outcome(grasp and grasp.outcome, grasp and grasp.slip_mm, grasp and grasp.reason)
-    truth = result.slip_truth
-    if truth is not None and truth.outcome is not None:
-        print(f"  ground truth           {truth.outcome}, slip {fmt(truth.slip_mm, '.1f')} mm")
+    print_ground_truth(result.slip_truth)
     phases = ", ".join(f"{k} {v:.1f} s" for k, v in result.phase_start_s.items())
     print(f"  phases start at        {phases}")
     if result.phase_switch_s is not None:
@@ -207,6 +206,20 @@ def print_dryrun_summary(result: DryRunResult) -> None:
     print(f"  log: {result.log}   (coorgrasp log info {result.log})")
 
 
+def print_ground_truth(truth: SlipTruth | None) -> None:
+    """The simulator's outcome and slip; for a drop, the least grip that would have carried the object."""
+    if truth is None or truth.outcome is None:
+        return
+    line = f"  ground truth           {truth.outcome}, slip {fmt(truth.slip_mm, '.1f')} mm"
+    if truth.required_grip_n is not None:
+        needed = "∞" if truth.required_grip_n == float("inf") else f"{truth.required_grip_n:.1f}"
+        line += f"  (carrying it needed {needed} N of grip"
+        if truth.grip_bound_n is not None:
+            line += f", {'beyond' if truth.beyond_bound else 'within'} the {truth.grip_bound_n:.1f} N allowed"
+        line += ")"
+    print(line)
+
+
 def print_wire_summary(result: WireDryRunResult) -> None:
     run = result.deploy
     verdict = "SUCCESS" if result.success else "FAILED"
@@ -216,9 +229,7 @@ def print_wire_summary(result: WireDryRunResult) -> None:
         print(f"  object rotation error  {result.metrics.rot_err_deg:8.1f} °")
         print(f"  normalized wrench      {fmt(result.metrics.wrench, '8.3f')}")
     print_grasp_outcome(run.outcome, run.slip_mm, run.outcome_reason)
-    truth = result.slip_truth
-    if truth is not None and truth.outcome is not None:
-        print(f"  ground truth           {truth.outcome}, slip {fmt(truth.slip_mm, '.1f')} mm")
+    print_ground_truth(result.slip_truth)
     rate = 100 * run.deadline_miss_rate
     print(f"  control steps {run.steps}, missed deadlines {run.deadline_misses} ({rate:.1f} %)")
     if run.fault:

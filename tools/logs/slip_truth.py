@@ -12,10 +12,16 @@ end of the run, `onset_s` the first time it reaches `ONSET_MM`. The outcome: `dr
 when the object does not hang in the hand at the end (risen less than half the lift height, or no
 hand contact), else `slipped` when slip_mm ≥ `SLIPPED_MM`, else `held`. These thresholds are the
 controller's own (`coorgrasp_rt.outcome`), so both sides name the same thing.
+
+Of a drop, `carry` says whether any grip the controller allows could have prevented it: the least grip that
+carries the weight (and a pull) at the simulated friction with the contacts the hand had (`min_grip`, an LP)
+against the controller's bound then (`SlipTruth.beyond_bound`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,7 +30,12 @@ import numpy as np
 from coorgrasp_rt.outcome import SLIPPED_MM
 
 ONSET_MM = 1.0
-"""Slip [mm] that counts as its onset (the soft contacts' creep under load stays well below)."""
+"""Slip [mm] that counts as its onset. MuJoCo's soft contacts creep while the load comes on: a heavy object
+that is held in the end may pass it (1.2–1.6 mm in `bench slip`), which then counts as an onset too."""
+GRAVITY = 9.81
+CARRY_FACETS = 32
+"""Facets of the circumscribed cone in `min_grip` for the truth's carry test: its least grip is at most 0.5 %
+below the true cone's, so a load it finds beyond the bound is beyond it for the true cone too."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +50,17 @@ class SlipTruth:
     response_s: float | None = None
     latency_periods: float | None = None
     at_limit: bool = False  # no answer because the grip already was at its bound (F_max or the torque limit)
+    required_grip_n: float | None = None  # of a drop: the least Σ f_n that carries the load at the true μ (`carry`)
+    grip_bound_n: float | None = None  # of a drop: the controller's grip bound then (None: no slip control)
+
+    @property
+    def beyond_bound(self) -> bool:
+        """No grip within the controller's bound could have carried the load with the contacts it had."""
+        return (
+            self.required_grip_n is not None
+            and self.grip_bound_n is not None
+            and self.required_grip_n > self.grip_bound_n
+        )
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -48,6 +70,8 @@ class SlipTruth:
             "response_s": self.response_s,
             "latency_periods": self.latency_periods,
             "at_limit": self.at_limit,
+            "required_grip_n": self.required_grip_n,
+            "grip_bound_n": self.grip_bound_n,
         }
 
 
@@ -55,7 +79,9 @@ def response(topics: dict[str, list[Any]], truth: SlipTruth, period: float) -> S
     """`truth` with the slip controller's first F_des increase after the onset (from `/controller/step`).
 
     An increase counts from one period before the onset on (the controller may see the load coming before
-    the object moves); the latency is max(0, response − onset) in periods. None without onset or answer.
+    the object moves); the latency is max(0, response − onset) in periods. A grip already at its bound at
+    the onset (F_des ≥ 99 % of the limit) cannot answer: `at_limit`, whatever the bound allows later (a
+    torque bound rises as the forces shift). None without onset or answer.
     """
     if truth.onset_s is None:
         return truth
@@ -64,26 +90,87 @@ def response(topics: dict[str, list[Any]], truth: SlipTruth, period: float) -> S
         return truth
     t0 = steps[0].time
     previous = None
-    at_onset = None
+    at_onset_seen = False
     for record in steps:
         slip = record.message.get("slip")
         if not slip:
             continue
         f_des = float(slip["f_des"])
         t = record.time - t0
-        if at_onset is None and t >= truth.onset_s - 1e-9:
-            at_onset = slip
         if previous is not None and f_des > previous + 1e-6 and t >= truth.onset_s - period - 1e-9:
             latency = max(0.0, t - truth.onset_s) / period
-            return SlipTruth(truth.outcome, truth.slip_mm, truth.onset_s, t, round(latency, 3))
+            return dataclasses.replace(truth, response_s=t, latency_periods=round(latency, 3))
+        if not at_onset_seen and t >= truth.onset_s - 1e-9:
+            at_onset_seen = True
+            if f_des >= 0.99 * float(slip.get("limit", math.inf)):
+                return dataclasses.replace(truth, at_limit=True)
         previous = f_des
-    capped = at_onset is not None and float(at_onset["f_des"]) >= 0.99 * float(at_onset.get("limit", float("inf")))
-    return SlipTruth(truth.outcome, truth.slip_mm, truth.onset_s, at_limit=capped)
+    return truth
+
+
+def min_grip(frames: Any, load: Any, mu: float, facets: int = CARRY_FACETS) -> float:
+    """The least Σ f_n [N] of contact forces inside friction cones μ (frames m × 3 × 3, rows [n; d; e], world)
+    whose net force on the object is `load` [N, world]; inf when none exists (the contacts face away from it).
+
+    Each force is a non-negative combination of the K edges of its circumscribed K-gon cone (μ / cos(π/K)), so
+    the value is a lower bound on the true cone's: min 1ᵀλ s.t. Σ λ_ik R_iᵀ v_k = load, λ ≥ 0, an LP of mK
+    variables and three equalities (HiGHS through scipy: scoring runs it at most twice a drop, never in the loop).
+    """
+    from scipy.optimize import linprog  # ~0.5 s at first import: only scoring needs it
+
+    frames = np.asarray(frames, dtype=float).reshape(-1, 3, 3)
+    w = np.asarray(load, dtype=float)
+    m = len(frames)
+    if m == 0:
+        return 0.0 if not np.any(w) else math.inf
+    phi = (2.0 * np.arange(facets) + 1.0) * np.pi / facets
+    spread = mu / math.cos(math.pi / facets)
+    edges = np.stack([np.ones(facets), spread * np.cos(phi), spread * np.sin(phi)])  # contact frame, 3 × K
+    M = np.einsum("mji,jk->imk", frames, edges).reshape(3, m * facets)  # world, contact-major columns
+    result = linprog(np.ones(m * facets), A_eq=M, b_eq=w, bounds=(0, None), method="highs")
+    return float(result.fun) if result.status == 0 else math.inf
+
+
+def carry(topics: dict[str, list[Any]], lift_time: float) -> tuple[float | None, float | None]:
+    """(required, bound) [N]: the least grip that carries the object's weight at the true friction with the
+    contacts it had when the lift started, and its weight and a pull's force with those it had when the pull
+    came on; beside it the controller's grip bound then (`limit` of its slip steps; None without slip control).
+    Of the two moments, the one nearest its bound (or beyond it) is reported."""
+    config = topics["/run/config"][0].message if topics.get("/run/config") else {}
+    scene = topics["/sim/scene"][0].message if topics.get("/sim/scene") else {}  # `sim serve`'s, over the wire
+    obj = config.get("object") or scene.get("object") or {}
+    if "mass" not in obj or "friction" not in obj:
+        return None, None
+    weight = np.array([0.0, 0.0, float(obj["mass"]) * GRAVITY])
+    steps = topics.get("/controller/step", [])
+    contacts = topics.get("/sim/contacts", [])
+    t0 = steps[0].time if steps else 0.0
+    moments = [(lift_time, weight)]
+    pull = config.get("pull")
+    if pull:  # in process: scheduled from the loop's start
+        moments.append((t0 + float(pull["start_s"]), weight - np.asarray(pull["force_n"], dtype=float)))
+    for applied in topics.get("/sim/pull", []):  # over the wire: when `sim serve` applied it
+        moments.append((applied.time, weight - np.asarray(applied.message["force_n"], dtype=float)))
+    slip_steps = [r for r in steps if r.message.get("slip")]
+    checks: list[tuple[float, float | None]] = []
+    for time, load in moments:
+        record = _last_before(contacts, time)
+        touching = record.message["contacts"] if record is not None and record.time <= time + 1e-9 else []
+        if not touching:  # nothing held it then (dropped before the pull): the other moment decides
+            continue
+        required = min_grip([c["frame"] for c in touching], load, float(obj["friction"]))
+        step = _last_before(slip_steps, time)
+        bound = float(step.message["slip"]["limit"]) if step is not None and step.time <= time + 1e-9 else None
+        checks.append((required, bound))
+    if not checks:
+        return None, None
+    return max(checks, key=lambda check: check[0] / check[1] if check[1] else check[0])
 
 
 def slip_truth(topics: dict[str, list[Any]], pad_links: tuple[str, ...] | None = None) -> SlipTruth:
     """Ground truth from a run's channels (`/controller/step`, `/sim/grip`, `/sim/contacts`, `/sim/object`,
-    `/run/config`); times are reported from the first control step, like the phase times."""
+    `/run/config`, over the wire `/sim/scene` and `/sim/pull`); times are reported from the first control step,
+    like the phase times."""
     steps = topics.get("/controller/step", [])
     grip = topics.get("/sim/grip", [])
     lift = next((r.time for r in steps if r.message["phase"] == "lift"), None)
@@ -105,10 +192,14 @@ def slip_truth(topics: dict[str, list[Any]], pad_links: tuple[str, ...] | None =
     distance = np.cumsum(0.5 * (speeds + np.vstack([speeds[:1], speeds[:-1]])) * steps, axis=0)  # trapezoids
     slips = np.median(distance, axis=1) * 1e3
     onset = next((float(t) for t, s in zip(times, slips, strict=True) if s >= ONSET_MM), None)
+    outcome = _outcome(topics, float(slips[-1]))
+    required, bound = carry(topics, lift) if outcome == "dropped" else (None, None)  # what a drop needs explained
     return SlipTruth(
-        outcome=_outcome(topics, float(slips[-1])),
+        outcome=outcome,
         slip_mm=float(slips[-1]),
         onset_s=None if onset is None else onset - t0,
+        required_grip_n=required,
+        grip_bound_n=bound,
     )
 
 

@@ -1,0 +1,102 @@
+"""The simulator-side scoring of slip control: the least grip that carries a load, and the latency's rules."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from tools.logs.slip_truth import SlipTruth, carry, min_grip, response
+
+# rows [n; d; e]: normals ±x into the object, d = +z (up) at both
+LEFT = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+RIGHT = [[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
+
+
+def tilted(angle: float, side: float) -> list[list[float]]:
+    """A contact whose normal points into the object and `angle` rad downward (fingertip above a sphere's equator)."""
+    n = np.array([side * math.cos(angle), 0.0, -math.sin(angle)])
+    d = np.array([side * math.sin(angle), 0.0, math.cos(angle)])
+    return [n.tolist(), d.tolist(), np.cross(n, d).tolist()]
+
+
+def test_two_opposed_pads_need_the_load_over_mu() -> None:
+    # each pad carries L/2 up in its cone: f_n ≥ L / (2 μ) each, L / μ in all, whatever the facet count
+    for facets in (8, 16, 32):
+        assert min_grip([LEFT, RIGHT], [0.0, 0.0, 3.0], 0.4, facets) == pytest.approx(3.0 / 0.4, rel=1e-6)
+
+
+def test_a_normal_that_bears_the_load_needs_no_friction() -> None:
+    under = [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]  # a palm under the object, pushing up
+    assert min_grip([under], [0.0, 0.0, 2.0], 0.3) == pytest.approx(2.0, rel=1e-6)
+
+
+def test_contacts_that_face_away_from_the_load_cannot_carry_it() -> None:
+    assert min_grip([LEFT], [-1.0, 0.0, 0.0], 0.5) == math.inf  # one pad pushing +x cannot pull the object to −x
+    assert min_grip([LEFT, RIGHT], [0.0, 0.0, 0.0], 0.5) == pytest.approx(0.0, abs=1e-9)
+    assert min_grip(np.zeros((0, 3, 3)), [0.0, 0.0, 1.0], 0.5) == math.inf
+
+
+def test_pads_leaning_over_the_load_need_more_than_the_plain_cone() -> None:
+    # normals tilted down by α: each pad's force in the x–z plane, f = f_n n + f_t d with |f_t| ≤ μ f_n. The
+    # horizontal parts cancel by symmetry; the vertical part of each is f_t cos α − f_n sin α, at most
+    # f_n (μ cos α − sin α): L = 2 f_n (μ cos α − sin α), so Σ f_n = L / (μ cos α − sin α)
+    mu, alpha, load = 0.5, math.radians(10.0), 2.0
+    expected = load / (mu * math.cos(alpha) - math.sin(alpha))
+    got = min_grip([tilted(alpha, 1.0), tilted(alpha, -1.0)], [0.0, 0.0, load], mu, facets=64)
+    assert got == pytest.approx(expected, rel=2e-3)  # the circumscribed 64-gon: at most 0.12 % below
+    assert got <= expected * (1 + 1e-9)
+    # tilted beyond the cone's half-angle (tan α > μ) nothing carries it
+    steep = math.atan(mu) + 0.05
+    assert min_grip([tilted(steep, 1.0), tilted(steep, -1.0)], [0.0, 0.0, load], mu) == math.inf
+
+
+def record(time: float, message: dict) -> SimpleNamespace:
+    return SimpleNamespace(time=time, message=message)
+
+
+def steps(f_des: list[float], limit: list[float], period: float = 0.1) -> dict[str, list]:
+    return {
+        "/controller/step": [
+            record(i * period, {"phase": "lift", "slip": {"f_des": f, "limit": b}})
+            for i, (f, b) in enumerate(zip(f_des, limit, strict=True))
+        ]
+    }
+
+
+def test_latency_counts_from_one_period_before_the_onset() -> None:
+    truth = SlipTruth("held", 2.0, onset_s=0.3)
+    answered = response(steps([8, 8, 8, 8, 8, 9, 9], [20] * 7), truth, 0.1)
+    assert answered.latency_periods == pytest.approx(2.0) and not answered.at_limit
+    early = response(steps([8, 8, 9, 9, 9], [20] * 5), truth, 0.1)  # rose at 0.2 s: one period before
+    assert early.latency_periods == pytest.approx(0.0)
+    unanswered = response(steps([8] * 6, [20] * 6), truth, 0.1)
+    assert unanswered.latency_periods is None and not unanswered.at_limit
+
+
+def test_a_grip_at_its_bound_at_the_onset_cannot_answer_even_if_the_bound_rises_later() -> None:
+    truth = SlipTruth("held", 2.0, onset_s=0.3)
+    capped = response(steps([8, 20, 20, 20, 20, 21], [20, 20, 20, 20, 20, 22]), truth, 0.1)
+    assert capped.at_limit and capped.latency_periods is None
+
+
+def contacts_message(frames: list) -> dict:
+    return {"contacts": [{"link": f"pad{i}", "frame": f, "force": [1.0, 0.0, 0.0]} for i, f in enumerate(frames)]}
+
+
+def test_carry_compares_the_least_grip_at_the_true_friction_with_the_bound() -> None:
+    config = {"object": {"mass": 0.4, "friction": 0.4}, "pull": {"force_n": [0.0, 0.0, -2.0], "start_s": 0.5}}
+    topics = {
+        "/run/config": [record(0.0, config)],
+        "/sim/contacts": [record(0.0, contacts_message([LEFT, RIGHT]))],
+        "/controller/step": [record(t, {"phase": "lift", "slip": {"f_des": 9.0, "limit": 18.0}}) for t in (0.1, 0.6)],
+    }
+    required, bound = carry(topics, lift_time=0.1)
+    # the pull's moment is the tighter: (0.4 · 9.81 + 2) N / 0.4 = 14.81 N of grip, against the bound of 18 N
+    assert required == pytest.approx((0.4 * 9.81 + 2.0) / 0.4, rel=1e-6) and bound == pytest.approx(18.0)
+    assert not SlipTruth("held", 0.0, None, required_grip_n=required, grip_bound_n=bound).beyond_bound
+    assert SlipTruth("dropped", 9.0, None, required_grip_n=19.0, grip_bound_n=18.0).beyond_bound
+    frozen = {**topics, "/controller/step": [record(0.1, {"phase": "lift"})]}  # no slip control: no bound
+    assert carry(frozen, lift_time=0.1)[1] is None
