@@ -7,9 +7,9 @@ hold and its onset, the controller's first grip-force increase after that onset,
 own verdict (held / slipped / dropped, from touch and joints) against the simulator's, and whether any grip
 within the controller's bound could have carried the load at the simulated friction (`SlipTruth.beyond_bound`).
 Reported: success rate and mean slip with and without slip control (and without the drops beyond the
-bound), the latency from slip onset to
-the force increase in control periods (p50, p99) at 10 and 100 Hz, the outcome's confusion table and
-accuracy, and the two targets' cells (0.4 kg at μ 0.4; the normal 0.1 kg cases).
+bound), the latency from slip onset to the force increase in control periods (p50, p99) at 10 and 100 Hz,
+the outcome's confusion table and accuracy, and the two targets' cells (0.4 kg at μ 0.4; the normal 0.1 kg
+cases).
 """
 
 from __future__ import annotations
