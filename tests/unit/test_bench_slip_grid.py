@@ -72,3 +72,24 @@ def test_drops_beyond_the_grip_bound_are_counted_apart_and_the_frozen_lift_has_n
     table = slip.markdown(summary)
     assert "| with | 4 | 50.0 | 1.0 | 2 | 1 | 66.7 |" in table
     assert "| without | 2 | 50.0 | 1.0 | 1 | – | – |" in table
+
+
+def test_the_grid_plot_draws_every_panel(tmp_path):
+    records = [
+        fake_record(control, truth, beyond, rate_hz=rate, object=obj, outcome=told)
+        for obj in ("box", "sphere")
+        for control, rate in ((True, 10.0), (False, 10.0), (True, 100.0))
+        for truth, beyond, told in (("held", False, "held"), ("dropped", True, "dropped"), ("slipped", False, "held"))
+    ]
+    for i, r in enumerate(records):  # three frictions, so every cell of the grid is a different run
+        r["friction"] = (0.3, 0.4, 0.6)[i % 3]
+    png = slip.plot(records, tmp_path / "grid.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+@pytest.mark.parametrize("target", ["grid.svg", "no/such/folder/grid.png"])
+def test_a_plot_that_cannot_be_written_is_refused_before_running(target, monkeypatch, tmp_path, capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(slip, "run", lambda **_: pytest.fail("ran despite a bad --plot"))
+    assert run(["--plot", target]) == 2
+    assert "--plot" in capsys.readouterr().err

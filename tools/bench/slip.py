@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -115,7 +116,7 @@ def side(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     "slip" is the whole fall), with the number of runs and drops; of the drops, those no grip within the
     controller's bound could have prevented (`SlipTruth.beyond_bound`), and the success rate without them."""
     carried = [r["truth_slip_mm"] for r in records if r["truth_outcome"] in ("held", "slipped")]
-    bounded = any(r.get("grip_bound_n") is not None for r in records)  # the frozen lift has no bound: None
+    bounded = any(r["slip_control"] for r in records)  # the frozen lift has no grip bound of its own: None
     return {
         "sr": _rate(records),
         "slip_mm_mean": _mean(carried),
@@ -255,15 +256,77 @@ def markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+OUTCOME_COLOURS = {"held": "#4caf50", "slipped": "#ffb300", "dropped": "#e53935", "beyond": "#9e9e9e"}
+PANELS = (("with slip control, 10 Hz", True, RATES[0]), ("frozen lift, 10 Hz", False, RATES[0]),
+          ("with slip control, 100 Hz", True, RATES[1]))  # fmt: skip
+
+
+def plot(records: Sequence[dict[str, Any]], output: str | Path) -> Path:
+    """The grid at a glance (PNG): per panel (slip control at 10 Hz, the frozen lift, slip control at 100 Hz)
+    one cell per object × mass (rows) and friction × pull (columns), coloured by the simulator's outcome,
+    grey for a drop beyond the grip bound; the cell says the slip [mm] or ✕, and a black frame marks a
+    verdict from touch that differs from the truth."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch, Rectangle
+
+    rows = sorted({(r["object"], r["mass"]) for r in records}, key=lambda k: (OBJECTS.index(k[0]), k[1]))
+    cols = sorted({(r["friction"], r["pull"] or "") for r in records})
+    index = {(r["object"], r["mass"], r["friction"], r["pull"] or "", r["slip_control"], r["rate_hz"]): r
+             for r in records}  # fmt: skip
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 0.42 * len(rows) + 2.2), sharey=True)
+    for ax, (title, control, rate) in zip(axes, PANELS, strict=True):
+        chosen = [r for r in records if r["slip_control"] is control and r["rate_hz"] == rate]
+        wrong: list[tuple[int, int]] = []  # framed after every cell is drawn, so no neighbour covers a frame
+        for i, (obj, mass) in enumerate(rows):
+            for j, (mu, pull) in enumerate(cols):
+                r = index.get((obj, mass, mu, pull, control, rate))
+                if r is None:
+                    continue
+                truth = r["truth_outcome"] or "dropped"
+                colour = OUTCOME_COLOURS["beyond" if r.get("beyond_bound") else truth]
+                ax.add_patch(Rectangle((j, i), 1, 1, facecolor=colour, edgecolor="white", lw=1.0))
+                if r["outcome"] is not None and r["outcome"] != r["truth_outcome"]:
+                    wrong.append((j, i))
+                slip_mm = r["truth_slip_mm"]
+                label = "✕" if truth == "dropped" else ("–" if slip_mm is None else f"{slip_mm:.1f}")
+                ax.text(j + 0.5, i + 0.5, label, ha="center", va="center", fontsize=7)
+        for j, i in wrong:
+            ax.add_patch(Rectangle((j + 0.04, i + 0.04), 0.92, 0.92, fill=False, edgecolor="black", lw=2.0))
+        sr = _rate(chosen)
+        ax.set_title(f"{title}\nSR {_fmt(sr)} % of {len(chosen)}", fontsize=9)
+        ax.set_xlim(0, len(cols))
+        ax.set_ylim(len(rows), 0)
+        ax.set_xticks([j + 0.5 for j in range(len(cols))])
+        ax.set_xticklabels([f"μ {mu:g}\n{'tug' if pull else 'no pull'}" for mu, pull in cols], fontsize=7)
+        ax.set_yticks([i + 0.5 for i in range(len(rows))])
+        ax.set_yticklabels([f"{obj} {mass:g} kg" for obj, mass in rows], fontsize=7)
+        ax.tick_params(length=0)
+    legend = [Patch(color=c, label=n if n != "beyond" else "dropped, beyond the grip bound")
+              for n, c in OUTCOME_COLOURS.items()]  # fmt: skip
+    legend.append(Patch(facecolor="white", edgecolor="black", lw=2.0, label="told otherwise from touch"))
+    fig.legend(handles=legend, loc="lower center", ncol=len(legend), fontsize=8, frameon=False)
+    fig.suptitle("bench slip: the simulator's outcome (slip in mm over the fingertips)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.95))
+    path = Path(output)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def run(
     workers: int = 2,
     quick: bool = False,
     json_output: bool = False,
     progress: bool = True,
     axes: dict[str, Any] | None = None,
+    plot_path: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run the grid (the quick one, or the default with `axes` — objects, masses, frictions, pulls — replaced,
-    e.g. a held-out grid) on `workers` processes; print the report; return the summary."""
+    e.g. a held-out grid) on `workers` processes; print the report (and draw `plot` into `plot_path`);
+    return the summary."""
     from tools.study.executor import Executor, Failed, Progress
 
     cases = grid(**QUICK) if quick else grid(**(axes or {}))
@@ -278,6 +341,8 @@ def run(
     finally:
         bar.close()
     summary = summarize(records)
+    if plot_path is not None:
+        plot(records, plot_path)
     if json_output:
         keys = ("with", "without", "outcome_accuracy", "latency_periods", "confusion", "targets", "cases")
         print(json.dumps({k: summary[k] for k in keys}, indent=2, default=float))

@@ -92,6 +92,7 @@ def register(sub: Any) -> None:
         help="';'-separated FX,FY,FZ@T pulls, 'none' for no pull (default: none;0,0,-2@7.4)",
     )  # fmt: skip
     slip.add_argument("--json", action="store_true", help="print the results (and every case) as JSON")
+    slip.add_argument("--plot", type=Path, default=None, metavar="PNG", help="draw the grid's outcomes into PNG")
     slip.set_defaults(func=cmd_slip)
 
     p = bench_sub.add_parser(
@@ -240,7 +241,9 @@ def cmd_slip(args: argparse.Namespace) -> int:
         return error(
             "bench slip", "--quick is its own grid: do not combine it with --objects/--masses/--frictions/--pulls"
         )
-    slip.run(workers=args.workers, quick=args.quick, json_output=args.json, axes=axes)
+    if args.plot is not None and (args.plot.suffix.lower() != ".png" or not args.plot.resolve().parent.is_dir()):
+        return error("bench slip", f"--plot {args.plot}: expected a .png file in an existing folder")
+    slip.run(workers=args.workers, quick=args.quick, json_output=args.json, axes=axes, plot_path=args.plot)
     return EXIT_OK
 
 
