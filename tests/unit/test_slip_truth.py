@@ -100,3 +100,20 @@ def test_carry_compares_the_least_grip_at_the_true_friction_with_the_bound() -> 
     assert SlipTruth("dropped", 9.0, None, required_grip_n=19.0, grip_bound_n=18.0).beyond_bound
     frozen = {**topics, "/controller/step": [record(0.1, {"phase": "lift"})]}  # no slip control: no bound
     assert carry(frozen, lift_time=0.1)[1] is None
+
+
+def test_carry_over_the_wire_reads_the_scene_and_the_pull_as_sim_serve_logged_them() -> None:
+    """`dryrun --wire`: the deploy's config has no object; `sim serve` logs `/sim/scene` and each `/sim/pull`."""
+    slip_steps = [record(t, {"phase": "lift", "slip": {"f_des": 9.0, "limit": 18.0}}) for t in (10.1, 10.6)]
+    topics = {
+        "/run/config": [record(10.0, {"method": "coorgrasp"})],
+        "/sim/scene": [record(9.0, {"object": {"kind": "box", "mass": 0.4, "friction": 0.4}})],
+        "/sim/pull": [record(10.5, {"force_n": [0.0, 0.0, -2.0], "duration_s": 0.5})],
+        "/sim/contacts": [record(10.0, contacts_message([LEFT, RIGHT]))],
+        "/controller/step": slip_steps,
+    }
+    required, bound = carry(topics, lift_time=10.1)
+    assert required == pytest.approx((0.4 * 9.81 + 2.0) / 0.4, rel=1e-6) and bound == pytest.approx(18.0)
+    gone = {**topics, "/sim/contacts": [*topics["/sim/contacts"], record(10.4, {"contacts": []})]}
+    # dropped before the tug: only the lift's moment is scored, with the weight alone
+    assert carry(gone, lift_time=10.1)[0] == pytest.approx(0.4 * 9.81 / 0.4, rel=1e-6)
