@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -212,7 +213,7 @@ def print_ground_truth(truth: SlipTruth | None) -> None:
         return
     line = f"  ground truth           {truth.outcome}, slip {fmt(truth.slip_mm, '.1f')} mm"
     if truth.required_grip_n is not None:
-        needed = "∞" if truth.required_grip_n == float("inf") else f"{truth.required_grip_n:.1f}"
+        needed = "∞" if math.isinf(truth.required_grip_n) else f"{truth.required_grip_n:.1f}"
         line += f"  (carrying it needed {needed} N of grip"
         if truth.grip_bound_n is not None:
             line += f", {'beyond' if truth.beyond_bound else 'within'} the {truth.grip_bound_n:.1f} N allowed"

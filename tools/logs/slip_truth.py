@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from coorgrasp_rt.outcome import SLIPPED_MM
+from coorgrasp_rt.mpc.balance import cone_generators
+from coorgrasp_rt.outcome import GRAVITY, SLIPPED_MM
 
 ONSET_MM = 1.0
 """Slip [mm] that counts as its onset. MuJoCo's soft contacts creep while the load comes on: a heavy object
 that is held in the end may pass it (1.2–1.6 mm in `bench slip`), which then counts as an onset too."""
-GRAVITY = 9.81
 CARRY_FACETS = 32
 """Facets of the circumscribed cone in `min_grip` for the truth's carry test: its least grip is at most 0.5 %
 below the true cone's, so a load it finds beyond the bound is beyond it for the true cone too."""
@@ -123,9 +123,7 @@ def min_grip(frames: Any, load: Any, mu: float, facets: int = CARRY_FACETS) -> f
     m = len(frames)
     if m == 0:
         return 0.0 if not np.any(w) else math.inf
-    phi = (2.0 * np.arange(facets) + 1.0) * np.pi / facets
-    spread = mu / math.cos(math.pi / facets)
-    edges = np.stack([np.ones(facets), spread * np.cos(phi), spread * np.sin(phi)])  # contact frame, 3 × K
+    edges = cone_generators(mu / math.cos(math.pi / facets), facets)  # the K-gon whose sides touch the μ circle
     M = np.einsum("mji,jk->imk", frames, edges).reshape(3, m * facets)  # world, contact-major columns
     result = linprog(np.ones(m * facets), A_eq=M, b_eq=w, bounds=(0, None), method="highs")
     return float(result.fun) if result.status == 0 else math.inf
