@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from types import SimpleNamespace
 
@@ -100,6 +101,20 @@ def test_carry_compares_the_least_grip_at_the_true_friction_with_the_bound() -> 
     assert SlipTruth("dropped", 9.0, None, required_grip_n=19.0, grip_bound_n=18.0).beyond_bound
     frozen = {**topics, "/controller/step": [record(0.1, {"phase": "lift"})]}  # no slip control: no bound
     assert carry(frozen, lift_time=0.1)[1] is None
+
+
+def test_a_drop_no_grip_carries_is_written_as_strict_json() -> None:
+    """min_grip is inf for contacts facing away from the load; JSON has no infinity (the study's records are
+    written with allow_nan=False), so it goes out as null with `carriable` false."""
+    never = SlipTruth("dropped", 30.0, 1.0, required_grip_n=math.inf, grip_bound_n=18.0)
+    out = never.to_json()
+    assert json.loads(json.dumps(out, allow_nan=False)) == out
+    assert out["required_grip_n"] is None and out["carriable"] is False and out["beyond_bound"] is True
+    frozen = SlipTruth("dropped", 30.0, 1.0, required_grip_n=math.inf).to_json()  # no slip control: no bound
+    assert frozen["carriable"] is False and frozen["beyond_bound"] is False
+    scored = SlipTruth("dropped", 30.0, 1.0, required_grip_n=12.5, grip_bound_n=18.0).to_json()
+    assert scored["required_grip_n"] == 12.5 and scored["carriable"] is True and scored["beyond_bound"] is False
+    assert SlipTruth("held", 1.0, None).to_json()["carriable"] is None  # not a drop: not scored
 
 
 def test_carry_over_the_wire_reads_the_scene_and_the_pull_as_sim_serve_logged_them() -> None:

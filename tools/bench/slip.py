@@ -95,9 +95,11 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         "onset_s": None if truth is None else truth.onset_s,
         "latency_periods": None if truth is None else truth.latency_periods,
         "at_limit": False if truth is None else truth.at_limit,
-        "required_grip_n": None if truth is None else truth.required_grip_n,
-        "grip_bound_n": None if truth is None else truth.grip_bound_n,
-        "beyond_bound": False if truth is None else truth.beyond_bound,
+        **(
+            {"required_grip_n": None, "carriable": None, "grip_bound_n": None, "beyond_bound": False}
+            if truth is None
+            else {key: truth.to_json()[key] for key in ("required_grip_n", "carriable", "grip_bound_n", "beyond_bound")}
+        ),
         "wall_time_s": result.wall_time_s,
     }
 

@@ -51,14 +51,17 @@ TOPIC_SCHEMAS: dict[str, dict[str, Any]] = {
 TOPIC_SCHEMAS["/hand/state"] = TOPIC_SCHEMAS["/arm/state"]
 
 
-def _finite(value: Any) -> Any:
-    """JSON has no NaN/inf: write them as null so every reader can parse the log."""
+def finite_json(value: Any, found: list[str] | None = None, path: str = "") -> Any:
+    """`value` with every NaN/inf float as null (JSON has neither), so every reader can parse it; the dotted
+    paths of those it replaced are appended to `found` when given."""
     if isinstance(value, float) and not math.isfinite(value):
+        if found is not None:
+            found.append(path)
         return None
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
+        return {k: finite_json(v, found, f"{path}.{k}" if path else str(k)) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
+        return [finite_json(v, found, f"{path}[{i}]") for i, v in enumerate(value)]
     return value
 
 
@@ -154,7 +157,7 @@ class McapRecorder:
         try:  # the common case has no NaN/inf: skip the recursive clean-up
             data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
         except ValueError:
-            data = json.dumps(_finite(message), separators=(",", ":"), allow_nan=False).encode()
+            data = json.dumps(finite_json(message), separators=(",", ":"), allow_nan=False).encode()
         self._channel(topic).log(data, stamp)
         if self.scene is not None:
             try:

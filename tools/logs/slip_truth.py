@@ -70,9 +70,16 @@ class SlipTruth:
             "response_s": self.response_s,
             "latency_periods": self.latency_periods,
             "at_limit": self.at_limit,
-            "required_grip_n": self.required_grip_n,
+            "required_grip_n": _finite_or_none(self.required_grip_n),
+            "carriable": None if self.required_grip_n is None else math.isfinite(self.required_grip_n),
             "grip_bound_n": self.grip_bound_n,
+            "beyond_bound": self.beyond_bound,
         }
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    """JSON has no infinity: a load no grip carries (`carriable` false) is written as null."""
+    return value if value is not None and math.isfinite(value) else None
 
 
 def response(topics: dict[str, list[Any]], truth: SlipTruth, period: float) -> SlipTruth:

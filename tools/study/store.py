@@ -11,9 +11,12 @@ from __future__ import annotations
 import gzip
 import json
 import os
+import sys
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
+
+from tools.logs.mcap_log import finite_json
 
 EPISODES_FILE, RUN_FILE = "episodes.jsonl", "run.json"
 EPISODES_GZ = EPISODES_FILE + ".gz"
@@ -36,7 +39,15 @@ class EpisodeLog:
         self._file = path.open("a", encoding="utf-8")
 
     def append(self, record: dict[str, Any]) -> None:
-        self._file.write(json.dumps(record, allow_nan=False, default=str) + "\n")
+        """Write `record` as strict JSON. A NaN or inf in it (a bug upstream) must not end a study hours in:
+        it is written as null, its path listed under `nonfinite_fields`, with a warning on stderr."""
+        found: list[str] = []
+        clean = finite_json(record, found)
+        if found:
+            clean["nonfinite_fields"] = found
+            names = ", ".join(found)
+            print(f"warning: episode {record.get('id')}: non-finite {names} written as null", file=sys.stderr)
+        self._file.write(json.dumps(clean, allow_nan=False, default=str) + "\n")
         self._file.flush()
         os.fsync(self._file.fileno())
 
