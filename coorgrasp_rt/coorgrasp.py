@@ -363,6 +363,7 @@ class CoorGraspController:
             "engaged": self.governor.engaged,
             "torque": torque,
             "limit": limit,
+            "threshold": self.slip_detector.config.margin * signal.mu,  # κ μ̂: ρ⁺ at or above it is incipient slip
             "lift_wait": waiting,
         }
         settled = abs(signal.normal_sum - f_des) <= SQUEEZE_TOLERANCE * f_des

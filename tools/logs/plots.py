@@ -12,7 +12,11 @@ as a vertical dotted line:
 4. undesired object movement — position change [mm] (after the lift moment, minus the palm's own
    motion since the lift) and rotation [°] from the start (`/sim/object`);
 5. normalized wrench ‖w̄‖ of the ground-truth contact forces (`/sim/contacts`,
-   `coorgrasp_rt.metrics.wrench_of_contacts`).
+   `coorgrasp_rt.metrics.wrench_of_contacts`);
+6. with slip control (beyond the paper; steps that carry `slip`), lift and hold: the sensed grip Σ f_n,
+   the governor's F_des, its bound and the detector's demand [N], and on the right axis the predicted
+   ratio ρ⁺ against the incipient-slip threshold κ μ̂; slip the detector saw is marked, and the title
+   gives the outcome told from touch (`/controller/outcome`) beside the simulator's (`/sim/grip`).
 `compare` draws one force panel per log (columns) and overlays the other panels, one colour per
 method (legend from each log's `/run/config` method).
 """
@@ -45,6 +49,12 @@ class RunSeries:
     object_pos: tuple[np.ndarray, np.ndarray] | None = None  # (t, mm)
     object_rot: tuple[np.ndarray, np.ndarray] | None = None  # (t, deg)
     wrench: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
+    slip: dict[str, np.ndarray] | None = None  # lift and hold with slip control: "t", "f_des", "limit", …
+    slip_events: tuple[np.ndarray, list[str]] | None = None  # (t, what the detector saw) where it saw slip
+    verdict: str | None = None  # the outcome from touch, and the simulator's where it has one
+
+
+SLIP_FIELDS = ("f_des", "limit", "demand", "predicted_ratio", "threshold")
 
 
 def _short(link: str) -> str:
@@ -135,6 +145,8 @@ def load_series(path: str | Path) -> RunSeries:
         s.object_pos = (t, np.linalg.norm(dp, axis=1))
         s.object_rot = (t, np.array([quaternion_angle_deg(qi, q[0]) for qi in q]))
 
+    _slip_series(s, topics, t0)
+
     truth = topics.get("/sim/contacts", [])
     wt, wv = [], []
     for r in truth:
@@ -143,6 +155,69 @@ def load_series(path: str | Path) -> RunSeries:
         wv.append(np.nan if w is None else w)
     s.wrench = (np.array(wt), np.array(wv, float))
     return s
+
+
+def _slip_series(s: RunSeries, topics: dict[str, list[Any]], t0: float) -> None:
+    """Panel 6's series from the steps that carry slip telemetry, and the verdicts for its title."""
+    records = [r for r in topics.get("/controller/step", []) if isinstance(r.message.get("slip"), dict)]
+    if not records:
+        return
+    series = {"t": np.array([r.time - t0 for r in records])}
+    for name in SLIP_FIELDS:
+        series[name] = np.array([r.message["slip"].get(name, np.nan) for r in records], dtype=float)
+    s.slip = series
+    seen = [(r.time - t0, str(r.message["slip"]["slipping"])) for r in records if r.message["slip"].get("slipping")]
+    if seen:
+        s.slip_events = (np.array([t for t, _ in seen]), [what for _, what in seen])
+    told = topics.get("/controller/outcome", [])
+    parts = []
+    if told:
+        parts.append(f"from touch: {told[-1].message['outcome']}, {float(told[-1].message['slip_mm']):.1f} mm")
+    if topics.get("/sim/grip"):
+        from tools.logs.slip_truth import slip_truth
+
+        truth = slip_truth(topics)
+        if truth.outcome is not None:
+            slid = "" if truth.slip_mm is None else f", {truth.slip_mm:.1f} mm"
+            parts.append(f"simulator: {truth.outcome}{slid}")
+    s.verdict = " · ".join(parts) or None
+
+
+def _slip_panel(ax: Any, s: RunSeries) -> None:
+    """Grip [N] and the governor's targets during lift and hold; ρ⁺ against κ μ̂ on a twin axis."""
+    assert s.slip is not None
+    series = s.slip
+    t = series["t"]
+    names = sorted(s.forces)
+    if names:
+        times = s.forces[names[0]][0]
+        grip = np.sum([s.forces[name][1] for name in names], axis=0)
+        after = times >= t[0]
+        ax.plot(times[after], grip[after], color="k", lw=1.3, label="Σ f_n sensed")
+    ax.plot(t, series["f_des"], color="tab:blue", lw=1.3, label="F_des")
+    ax.plot(t, series["limit"], color="tab:red", ls="--", lw=1, label="grip bound")
+    top = (
+        1.6 * float(np.nanmax(series["limit"])) if np.any(np.isfinite(series["limit"])) else None
+    )  # room for the legend
+    ax.plot(t, np.minimum(series["demand"], top or np.inf), color="0.5", ls=":", lw=1, label="demand (clipped)")
+    if s.slip_events is not None:
+        at = np.interp(s.slip_events[0], t, series["f_des"])
+        ax.plot(s.slip_events[0], at, "v", color="tab:red", ms=6, label="slip seen")
+    ax.set_ylabel("grip [N]")
+    if top:
+        ax.set_ylim(0, top)
+    twin = ax.twinx()
+    twin.plot(t, series["predicted_ratio"], color="tab:purple", lw=1, alpha=0.8, label="ρ⁺")
+    twin.plot(t, series["threshold"], color="tab:purple", ls="--", lw=1, label="κ μ̂")
+    twin.set_ylabel("ρ⁺ = L⁺ / Σ f_n", color="tab:purple")
+    threshold = series["threshold"][np.isfinite(series["threshold"])]
+    twin.set_ylim(0, max(0.5, 2.5 * float(np.max(threshold))) if threshold.size else 1.0)  # a lost grip's ρ⁺ runs off
+    handles = ax.get_legend_handles_labels()
+    more = twin.get_legend_handles_labels()
+    ax.legend(handles[0] + more[0], handles[1] + more[1], fontsize=7, ncol=4, loc="upper left", framealpha=0.9)
+    ax.set_title(
+        f"lift and hold with slip control — {s.verdict}" if s.verdict else "lift and hold with slip control", fontsize=9
+    )
 
 
 def _lift_line(ax: Any, s: RunSeries, color: str = "k") -> None:
@@ -173,14 +248,15 @@ def _force_panel(ax: Any, s: RunSeries) -> None:
 
 
 def plot_run(path: str | Path, output: str | Path) -> RunSeries:
-    """The five Fig. 11 panels of one run, stacked, into `output` (PNG)."""
+    """The five Fig. 11 panels of one run, stacked, into `output` (PNG); a sixth for slip control."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     s = load_series(path)
-    fig, axes = plt.subplots(5, 1, figsize=(8, 11), sharex=True)
+    panels = 5 if s.slip is None else 6
+    fig, axes = plt.subplots(panels, 1, figsize=(8, 11 if panels == 5 else 13), sharex=True)
     _force_panel(axes[0], s)
     axes[0].set_title(f"{s.label}: {Path(path).name}")
     t, b = s.balance
@@ -213,7 +289,9 @@ def plot_run(path: str | Path, output: str | Path) -> RunSeries:
     axes[4].plot(*s.wrench, color="tab:green", lw=1.3)
     axes[4].set_ylabel("normalized wrench ‖w̄‖")
     axes[4].set_ylim(bottom=0)
-    axes[4].set_xlabel("time since the first control step [s]   (dotted: lift)")
+    if s.slip is not None:
+        _slip_panel(axes[5], s)
+    axes[-1].set_xlabel("time since the first control step [s]   (dotted: lift)")
     for ax in axes:
         _lift_line(ax, s)
         ax.grid(alpha=0.3)
