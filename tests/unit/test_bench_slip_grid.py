@@ -83,6 +83,7 @@ def test_the_grid_plot_draws_every_panel(tmp_path):
     ]
     for i, r in enumerate(records):  # three frictions, so every cell of the grid is a different run
         r["friction"] = (0.3, 0.4, 0.6)[i % 3]
+    records[0].update(truth_outcome=None, truth_slip_mm=None, outcome=None)  # a run that never lifted
     png = slip.plot(records, tmp_path / "grid.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 

@@ -258,7 +258,9 @@ def markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-OUTCOME_COLOURS = {"held": "#4caf50", "slipped": "#ffb300", "dropped": "#e53935", "beyond": "#9e9e9e"}
+OUTCOME_COLOURS = {
+    "held": "#4caf50", "slipped": "#ffb300", "dropped": "#e53935", "beyond": "#9e9e9e", "never lifted": "#eceff1",
+}  # fmt: skip
 PANELS = (("with slip control, 10 Hz", True, RATES[0]), ("frozen lift, 10 Hz", False, RATES[0]),
           ("with slip control, 100 Hz", True, RATES[1]))  # fmt: skip
 
@@ -266,8 +268,8 @@ PANELS = (("with slip control, 10 Hz", True, RATES[0]), ("frozen lift, 10 Hz", F
 def plot(records: Sequence[dict[str, Any]], output: str | Path) -> Path:
     """The grid at a glance (PNG): per panel (slip control at 10 Hz, the frozen lift, slip control at 100 Hz)
     one cell per object × mass (rows) and friction × pull (columns), coloured by the simulator's outcome,
-    grey for a drop beyond the grip bound; the cell says the slip [mm] or ✕, and a black frame marks a
-    verdict from touch that differs from the truth."""
+    grey for a drop beyond the grip bound, pale for a run that never lifted; the cell says the slip [mm] or ✕
+    (– for no lift), and a black frame marks a verdict from touch that differs from the truth."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -287,7 +289,7 @@ def plot(records: Sequence[dict[str, Any]], output: str | Path) -> Path:
                 r = index.get((obj, mass, mu, pull, control, rate))
                 if r is None:
                     continue
-                truth = r["truth_outcome"] or "dropped"
+                truth = r["truth_outcome"] or "never lifted"  # a fault before the lift, or a run that failed
                 colour = OUTCOME_COLOURS["beyond" if r.get("beyond_bound") else truth]
                 ax.add_patch(Rectangle((j, i), 1, 1, facecolor=colour, edgecolor="white", lw=1.0))
                 if r["outcome"] is not None and r["outcome"] != r["truth_outcome"]:
@@ -306,8 +308,9 @@ def plot(records: Sequence[dict[str, Any]], output: str | Path) -> Path:
         ax.set_yticks([i + 0.5 for i in range(len(rows))])
         ax.set_yticklabels([f"{obj} {mass:g} kg" for obj, mass in rows], fontsize=7)
         ax.tick_params(length=0)
-    legend = [Patch(color=c, label=n if n != "beyond" else "dropped, beyond the grip bound")
-              for n, c in OUTCOME_COLOURS.items()]  # fmt: skip
+    shown = [n for n in OUTCOME_COLOURS if n != "never lifted" or any(r["truth_outcome"] is None for r in records)]
+    legend = [Patch(color=OUTCOME_COLOURS[n], label=n if n != "beyond" else "dropped, beyond the grip bound")
+              for n in shown]  # fmt: skip
     legend.append(Patch(facecolor="white", edgecolor="black", lw=2.0, label="told otherwise from touch"))
     fig.legend(handles=legend, loc="lower center", ncol=len(legend), fontsize=8, frameon=False)
     fig.suptitle("bench slip: the simulator's outcome (slip in mm over the fingertips)", fontsize=10)
