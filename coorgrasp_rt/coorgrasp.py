@@ -364,6 +364,8 @@ class CoorGraspController:
             "torque": torque,
             "limit": limit,
             "threshold": self.slip_detector.config.margin * signal.mu,  # κ μ̂: ρ⁺ at or above it is incipient slip
+            "max_force": self.governor.config.max_force,  # F_max
+            "torque_limit": self.governor.config.joint_torque_limit,  # τ_max per hand joint (None: unbounded)
             "lift_wait": waiting,
         }
         settled = abs(signal.normal_sum - f_des) <= SQUEEZE_TOLERANCE * f_des

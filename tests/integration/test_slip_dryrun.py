@@ -55,6 +55,24 @@ def test_a_tug_over_the_wire_is_applied_and_scored_with_its_load() -> None:
     assert truth["outcome"] in ("held", "slipped", "dropped") and out["outcome"] in ("held", "slipped", "dropped")
     if truth["outcome"] == "dropped":  # scored from `sim serve`'s scene (the deploy's log knows no object mass)
         assert truth["required_grip_n"] is not None and truth["grip_bound_n"] is not None
+        # and the torque test on the deploy's joints: the wire config's 1750 mA on the XC330s
+        assert truth["torque_limit_nm"] == pytest.approx(0.93 / 1.80 * 1.75)
+        assert truth["required_torque_nm"] is not None
+        assert truth["beyond_bound"] is (truth["required_torque_nm"] > truth["torque_limit_nm"])
+
+
+def test_a_drop_in_process_is_scored_against_the_motors_torque() -> None:
+    """The sphere under the grid's tug: any allocation that carries its weight and the 2 N at μ 0.4 with its
+    three contacts loads some finger joint past what the XC330s give at 1750 mA (`least_torque`)."""
+    out = run_json(
+        ["dryrun", "--json", "--object", "sphere", "--object-mass", "0.4", "--object-friction", "0.4",
+         "--pull", "0,0,-2@7.4"]
+    )  # fmt: skip
+    truth = out["slip_truth"]
+    assert truth["outcome"] == "dropped"
+    assert truth["torque_limit_nm"] == pytest.approx(0.93 / 1.80 * 1.75)
+    assert truth["required_torque_nm"] > truth["torque_limit_nm"] and truth["beyond_bound"] is True
+    assert truth["required_grip_n"] == pytest.approx(18.56, abs=0.2)
 
 
 def test_slip_control_holds_it_and_tells_it_right(heavy) -> None:

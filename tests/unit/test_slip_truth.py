@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tools.logs.slip_truth import SlipTruth, carry, min_grip, response
+from tools.logs.slip_truth import SlipTruth, carry, least_torque, min_grip, response
 
 # rows [n; d; e]: normals ±x into the object, d = +z (up) at both
 LEFT = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
@@ -94,13 +94,46 @@ def test_carry_compares_the_least_grip_at_the_true_friction_with_the_bound() -> 
         "/sim/contacts": [record(0.0, contacts_message([LEFT, RIGHT]))],
         "/controller/step": [record(t, {"phase": "lift", "slip": {"f_des": 9.0, "limit": 18.0}}) for t in (0.1, 0.6)],
     }
-    required, bound = carry(topics, lift_time=0.1)
+    needs = carry(topics, lift_time=0.1)
+    required, bound = needs.required_grip_n, needs.grip_bound_n
+    assert needs.required_torque_nm is None  # no torque bound logged: the grip bound decides
     # the pull's moment is the tighter: (0.4 · 9.81 + 2) N / 0.4 = 14.81 N of grip, against the bound of 18 N
     assert required == pytest.approx((0.4 * 9.81 + 2.0) / 0.4, rel=1e-6) and bound == pytest.approx(18.0)
     assert not SlipTruth("held", 0.0, None, required_grip_n=required, grip_bound_n=bound).beyond_bound
     assert SlipTruth("dropped", 9.0, None, required_grip_n=19.0, grip_bound_n=18.0).beyond_bound
     frozen = {**topics, "/controller/step": [record(0.1, {"phase": "lift"})]}  # no slip control: no bound
-    assert carry(frozen, lift_time=0.1)[1] is None
+    assert carry(frozen, lift_time=0.1).grip_bound_n is None
+
+
+def two_pad_jacobian(normal_lever: float, shear_lever: float) -> np.ndarray:
+    """τ = Jᵀ f for LEFT and RIGHT: joints 0, 1 take each pad's f_n × `normal_lever`, 2, 3 its f_d × `shear_lever`."""
+    J = np.zeros((6, 4))
+    J[0, 0] = J[3, 1] = normal_lever
+    J[1, 2] = J[4, 3] = shear_lever
+    return J
+
+
+@pytest.mark.parametrize(("normal_lever", "shear_lever"), [(0.05, 0.01), (0.05, 0.2)])
+def test_least_torque_of_two_opposed_pads(normal_lever: float, shear_lever: float) -> None:
+    """Carrying W = 4 N up between two pads at μ 0.5: each pad needs f_d = W/2 and f_n ≥ W/(2μ), so the least
+    max torque is max(a W/(2μ), b W/2) (the circumscribed cone is at most 0.5 % wider)."""
+    J, load = two_pad_jacobian(normal_lever, shear_lever), [0.0, 0.0, 4.0]
+    expected = max(normal_lever * 4.0 / (2 * 0.5), shear_lever * 4.0 / 2)
+    least = least_torque([LEFT, RIGHT], J, load, 0.5, max_force=100.0)
+    assert least == pytest.approx(expected, rel=0.006) and least <= expected + 1e-9
+    # F_max below the least grip (W/μ = 8 N, 0.5 % less for the circumscribed cone): nothing carries it
+    assert least_torque([LEFT, RIGHT], J, load, 0.5, max_force=7.5) == math.inf
+    assert least_torque([LEFT, RIGHT], J, [0.0, 0.0, 0.0], 0.5, max_force=100.0) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_drop_beyond_the_motors_torque_is_beyond_the_bound() -> None:
+    """With a torque bound, the torque LP decides, whatever the grip bound says."""
+    within_grip = SlipTruth("dropped", 9.0, None, 15.0, 18.0, required_torque_nm=0.95, torque_limit_nm=0.90)
+    assert within_grip.beyond_bound
+    beyond_grip = SlipTruth("dropped", 9.0, None, 19.0, 18.0, required_torque_nm=0.85, torque_limit_nm=0.90)
+    assert not beyond_grip.beyond_bound  # the controller's own allocation was the limit, not the motors
+    out = SlipTruth("dropped", 9.0, None, 15.0, 18.0, required_torque_nm=math.inf, torque_limit_nm=0.9).to_json()
+    assert out["required_torque_nm"] is None and out["beyond_bound"] is True
 
 
 def test_a_drop_no_grip_carries_is_written_as_strict_json() -> None:
@@ -127,8 +160,9 @@ def test_carry_over_the_wire_reads_the_scene_and_the_pull_as_sim_serve_logged_th
         "/sim/contacts": [record(10.0, contacts_message([LEFT, RIGHT]))],
         "/controller/step": slip_steps,
     }
-    required, bound = carry(topics, lift_time=10.1)
+    needs = carry(topics, lift_time=10.1)
+    required, bound = needs.required_grip_n, needs.grip_bound_n
     assert required == pytest.approx((0.4 * 9.81 + 2.0) / 0.4, rel=1e-6) and bound == pytest.approx(18.0)
     gone = {**topics, "/sim/contacts": [*topics["/sim/contacts"], record(10.4, {"contacts": []})]}
     # dropped before the tug: only the lift's moment is scored, with the weight alone
-    assert carry(gone, lift_time=10.1)[0] == pytest.approx(0.4 * 9.81 / 0.4, rel=1e-6)
+    assert carry(gone, lift_time=10.1).required_grip_n == pytest.approx(0.4 * 9.81 / 0.4, rel=1e-6)

@@ -64,6 +64,10 @@ def grid(
     return cases
 
 
+CARRY_FIELDS = ("required_grip_n", "carriable", "grip_bound_n", "required_torque_nm", "torque_limit_nm")
+"""Of a drop, what carrying it needed beside the controller's bounds (`tools.logs.slip_truth.carry`)."""
+
+
 def run_case(case: dict[str, Any]) -> dict[str, Any]:
     """Run one case in process (in a worker); its record: the case, the metrics, outcome and truth."""
     from sim_backends.pull import parse_pull
@@ -95,11 +99,8 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         "onset_s": None if truth is None else truth.onset_s,
         "latency_periods": None if truth is None else truth.latency_periods,
         "at_limit": False if truth is None else truth.at_limit,
-        **(
-            {"required_grip_n": None, "carriable": None, "grip_bound_n": None, "beyond_bound": False}
-            if truth is None
-            else {key: truth.to_json()[key] for key in ("required_grip_n", "carriable", "grip_bound_n", "beyond_bound")}
-        ),
+        **{key: (None if truth is None else truth.to_json()[key]) for key in CARRY_FIELDS},
+        "beyond_bound": False if truth is None else truth.beyond_bound,
         "wall_time_s": result.wall_time_s,
     }
 

@@ -215,8 +215,13 @@ def print_ground_truth(truth: SlipTruth | None) -> None:
     if truth.required_grip_n is not None:
         needed = "∞" if math.isinf(truth.required_grip_n) else f"{truth.required_grip_n:.1f}"
         line += f"  (carrying it needed {needed} N of grip"
-        if truth.grip_bound_n is not None:
-            line += f", {'beyond' if truth.beyond_bound else 'within'} the {truth.grip_bound_n:.1f} N allowed"
+        side = "beyond" if truth.beyond_bound else "within"
+        if truth.required_torque_nm is not None and truth.torque_limit_nm is not None:
+            torque = "∞" if math.isinf(truth.required_torque_nm) else f"{truth.required_torque_nm:.2f}"
+            limit = f"{truth.torque_limit_nm:.2f}"
+            line += f" and {torque} N·m on its most loaded finger joint, {side} the {limit} N·m its motors allow"
+        elif truth.grip_bound_n is not None:
+            line += f", {side} the {truth.grip_bound_n:.1f} N allowed"
         line += ")"
     print(line)
 

@@ -14,8 +14,11 @@ hand contact), else `slipped` when slip_mm ≥ `SLIPPED_MM`, else `held`. These 
 controller's own (`coorgrasp_rt.outcome`), so both sides name the same thing.
 
 Of a drop, `carry` says whether any grip the controller allows could have prevented it: the least grip that
-carries the weight (and a pull) at the simulated friction with the contacts the hand had (`min_grip`, an LP)
-against the controller's bound then (`SlipTruth.beyond_bound`).
+carries the weight (and a pull) at the simulated friction with the contacts the hand had (`min_grip`, an LP),
+and, where the controller bounds its joints' torque (the LEAP's motors), whether any allocation of contact
+forces within F_max carries it with every hand joint within that torque (`least_torque`, an LP on the contact
+Jacobians at the logged joints). Beyond both is `SlipTruth.beyond_bound`: no controller within those limits
+could have held it, however it shared the forces out.
 """
 
 from __future__ import annotations
@@ -52,10 +55,16 @@ class SlipTruth:
     at_limit: bool = False  # no answer because the grip already was at its bound (F_max or the torque limit)
     required_grip_n: float | None = None  # of a drop: the least Σ f_n that carries the load at the true μ (`carry`)
     grip_bound_n: float | None = None  # of a drop: the controller's grip bound then (None: no slip control)
+    required_torque_nm: float | None = None  # of a drop: the least max |τ_j| that carries it within F_max
+    torque_limit_nm: float | None = None  # of a drop: the controller's joint torque bound τ_max (None: none)
 
     @property
     def beyond_bound(self) -> bool:
-        """No grip within the controller's bound could have carried the load with the contacts it had."""
+        """No allocation within the controller's limits could have carried the load with the contacts it had:
+        with a joint torque bound, none within F_max and τ_max (the torque LP); without one, none within its
+        grip bound."""
+        if self.required_torque_nm is not None and self.torque_limit_nm is not None:
+            return self.required_torque_nm > self.torque_limit_nm
         return (
             self.required_grip_n is not None
             and self.grip_bound_n is not None
@@ -73,6 +82,8 @@ class SlipTruth:
             "required_grip_n": _finite_or_none(self.required_grip_n),
             "carriable": None if self.required_grip_n is None else math.isfinite(self.required_grip_n),
             "grip_bound_n": self.grip_bound_n,
+            "required_torque_nm": _finite_or_none(self.required_torque_nm),
+            "torque_limit_nm": self.torque_limit_nm,
             "beyond_bound": self.beyond_bound,
         }
 
@@ -136,16 +147,68 @@ def min_grip(frames: Any, load: Any, mu: float, facets: int = CARRY_FACETS) -> f
     return float(result.fun) if result.status == 0 else math.inf
 
 
-def carry(topics: dict[str, list[Any]], lift_time: float) -> tuple[float | None, float | None]:
-    """(required, bound) [N]: the least grip that carries the object's weight at the true friction with the
-    contacts it had when the lift started, and its weight and a pull's force with those it had when the pull
-    came on; beside it the controller's grip bound then (`limit` of its slip steps; None without slip control).
-    Of the two moments, the one nearest its bound (or beyond it) is reported."""
+def least_torque(
+    frames: Any, hand_jacobian: Any, load: Any, mu: float, max_force: float, facets: int = CARRY_FACETS
+) -> float:
+    """The least max_j |τ_j| [N·m] of contact forces inside friction cones μ (circumscribed K-gons, as in
+    `min_grip`) with Σ f_n ≤ `max_force` whose net force on the object is `load`; τ = Jᵀ f over the hand joints
+    (`hand_jacobian`, 3m × n_hand, each contact's rows in its frame [n; d; e]). inf when no such forces exist.
+    A lower bound on the true cones' (and the moment balance is left out): a value beyond τ_max is beyond it."""
+    from scipy.optimize import linprog
+
+    frames = np.asarray(frames, dtype=float).reshape(-1, 3, 3)
+    J = np.asarray(hand_jacobian, dtype=float).reshape(3 * len(frames), -1)
+    w = np.asarray(load, dtype=float)
+    m, joints = len(frames), J.shape[1]
+    if m == 0:
+        return 0.0 if not np.any(w) else math.inf
+    edges = cone_generators(mu / math.cos(math.pi / facets), facets)  # 3 × K in a contact frame
+    forces = np.zeros((3 * m, m * facets))  # contact-frame forces from the edge weights λ (contact-major)
+    for i in range(m):
+        forces[3 * i : 3 * i + 3, i * facets : (i + 1) * facets] = edges
+    net = np.einsum("mji,jk->imk", frames, edges).reshape(3, m * facets)
+    torque = J.T @ forces  # n_hand × mK
+    normal = forces[0::3].sum(axis=0)  # Σ f_n as a function of λ
+    ones = np.ones((joints, 1))
+    # variables [λ (mK), t]: min t s.t. −t ≤ τ_j ≤ t, Σ f_n ≤ F_max, net force = load, λ ≥ 0
+    A_ub = np.vstack([np.hstack([torque, -ones]), np.hstack([-torque, -ones]), np.append(normal, 0.0)[None, :]])
+    b_ub = np.concatenate([np.zeros(2 * joints), [max_force]])
+    A_eq = np.hstack([net, np.zeros((3, 1))])
+    cost = np.zeros(m * facets + 1)
+    cost[-1] = 1.0
+    result = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=w, bounds=(0, None), method="highs")
+    return float(result.x[-1]) if result.status == 0 else math.inf
+
+
+@dataclass(frozen=True)
+class Carry:
+    """What carrying a drop's load needed at one moment, beside the controller's bounds then (see `carry`)."""
+
+    required_grip_n: float
+    grip_bound_n: float | None
+    required_torque_nm: float | None = None
+    torque_limit_nm: float | None = None
+
+    @property
+    def tightness(self) -> float:
+        """Need over bound: the torque's where the controller bounds it, else the grip's (the need alone: none)."""
+        if self.required_torque_nm is not None and self.torque_limit_nm:
+            return self.required_torque_nm / self.torque_limit_nm
+        return self.required_grip_n / self.grip_bound_n if self.grip_bound_n else self.required_grip_n
+
+
+def carry(topics: dict[str, list[Any]], lift_time: float) -> Carry | None:
+    """What carrying the object's weight at the true friction needed with the contacts it had when the lift
+    started, and its weight and a pull's force with those it had when the pull came on: the least grip
+    (`min_grip`), and where the controller bounds its joints' torque (`torque_limit` in its slip steps), the
+    least max joint torque within F_max (`least_torque`, Jacobians at the logged joints); beside them the
+    controller's bounds then (its slip steps' `limit` and `torque_limit`; None without slip control). Of the
+    moments, the one nearest its bound (or beyond it) is reported; None when nothing can be said."""
     config = topics["/run/config"][0].message if topics.get("/run/config") else {}
     scene = topics["/sim/scene"][0].message if topics.get("/sim/scene") else {}  # `sim serve`'s, over the wire
     obj = config.get("object") or scene.get("object") or {}
     if "mass" not in obj or "friction" not in obj:
-        return None, None
+        return None
     weight = np.array([0.0, 0.0, float(obj["mass"]) * GRAVITY])
     steps = topics.get("/controller/step", [])
     contacts = topics.get("/sim/contacts", [])
@@ -157,19 +220,67 @@ def carry(topics: dict[str, list[Any]], lift_time: float) -> tuple[float | None,
     for applied in topics.get("/sim/pull", []):  # over the wire: when `sim serve` applied it
         moments.append((applied.time, weight - np.asarray(applied.message["force_n"], dtype=float)))
     slip_steps = [r for r in steps if r.message.get("slip")]
-    checks: list[tuple[float, float | None]] = []
+    mu = float(obj["friction"])
+    kinematics: list[Any] = []  # built once, for the first moment that needs it
+    checks: list[Carry] = []
     for time, load in moments:
         record = _last_before(contacts, time)
         touching = record.message["contacts"] if record is not None and record.time <= time + 1e-9 else []
         if not touching:  # nothing held it then (dropped before the pull): the other moment decides
             continue
-        required = min_grip([c["frame"] for c in touching], load, float(obj["friction"]))
+        frames = [c["frame"] for c in touching]
         step = _last_before(slip_steps, time)
-        bound = float(step.message["slip"]["limit"]) if step is not None and step.time <= time + 1e-9 else None
-        checks.append((required, bound))
-    if not checks:
-        return None, None
-    return max(checks, key=lambda check: check[0] / check[1] if check[1] else check[0])
+        slip = step.message["slip"] if step is not None and step.time <= time + 1e-9 else {}
+        check = Carry(min_grip(frames, load, mu), float(slip["limit"]) if slip else None)
+        if slip.get("torque_limit") is not None and slip.get("max_force") is not None:
+            if not kinematics:
+                kinematics.append(_hand_kinematics(config))
+            jacobian = _hand_jacobian(kinematics[0], topics, time, touching)
+            if jacobian is not None:
+                needed = least_torque(frames, jacobian, load, mu, float(slip["max_force"]))
+                check = dataclasses.replace(
+                    check, required_torque_nm=needed, torque_limit_nm=float(slip["torque_limit"])
+                )
+        checks.append(check)
+    return max(checks, key=lambda check: check.tightness) if checks else None
+
+
+def _hand_kinematics(config: dict[str, Any]) -> Any:
+    """(RobotKinematics, hand joint mask) of the run's robot from `/run/config` (hand, joint names); None when
+    the log does not name them or the model cannot be loaded (no Menagerie)."""
+    names = config.get("joint_names")
+    hand = config.get("hand")
+    if not names or not hand:
+        return None
+    from coorgrasp_rt.kinematics import RobotKinematics  # mujoco: only a drop's scoring needs the model
+    from robot_description.errors import ModelLoadError
+    from robot_description.models import ARM_JOINTS, HANDS, hand_prefix, robot_model
+
+    try:
+        arm = "ur5e" if tuple(names[: len(ARM_JOINTS)]) == ARM_JOINTS else "floating"
+        model = robot_model(hand, arm)
+        kinematics = RobotKinematics(model, list(names), hand_prefix(hand) + HANDS[hand].palm_body)
+    except (ModelLoadError, KeyError, ValueError):  # no model for this log: scored without the torque test
+        return None
+    return kinematics, np.array([name.startswith(hand_prefix(hand)) for name in names])
+
+
+def _hand_jacobian(kinematics: Any, topics: dict[str, list[Any]], time: float, touching: list[dict]) -> Any:
+    """The contacts' Jacobians (3m × n_hand, contact frames) at the joints logged last before `time`."""
+    if kinematics is None:
+        return None
+    model, hand_mask = kinematics
+    position: dict[str, float] = {}
+    for topic in ("/arm/state", "/hand/state"):
+        state = _last_before(topics.get(topic, []), time)
+        if state is not None:
+            position.update(zip(state.message["names"], state.message["position"], strict=True))
+    if not all(name in position for name in model.joint_names):
+        return None
+    model.set_configuration(np.array([position[name] for name in model.joint_names]))
+    links = [c["link"] for c in touching]
+    J = model.contact_jacobians(links, [c["position"] for c in touching], [c["frame"] for c in touching])
+    return J[:, hand_mask]
 
 
 def slip_truth(topics: dict[str, list[Any]], pad_links: tuple[str, ...] | None = None) -> SlipTruth:
@@ -198,13 +309,15 @@ def slip_truth(topics: dict[str, list[Any]], pad_links: tuple[str, ...] | None =
     slips = np.median(distance, axis=1) * 1e3
     onset = next((float(t) for t, s in zip(times, slips, strict=True) if s >= ONSET_MM), None)
     outcome = _outcome(topics, float(slips[-1]))
-    required, bound = carry(topics, lift) if outcome == "dropped" else (None, None)  # what a drop needs explained
+    needs = carry(topics, lift) if outcome == "dropped" else None  # what a drop needs explained
     return SlipTruth(
         outcome=outcome,
         slip_mm=float(slips[-1]),
         onset_s=None if onset is None else onset - t0,
-        required_grip_n=required,
-        grip_bound_n=bound,
+        required_grip_n=None if needs is None else needs.required_grip_n,
+        grip_bound_n=None if needs is None else needs.grip_bound_n,
+        required_torque_nm=None if needs is None else needs.required_torque_nm,
+        torque_limit_nm=None if needs is None else needs.torque_limit_nm,
     )
 
 
