@@ -55,10 +55,11 @@ def test_a_tug_over_the_wire_is_applied_and_scored_with_its_load() -> None:
     assert truth["outcome"] in ("held", "slipped", "dropped") and out["outcome"] in ("held", "slipped", "dropped")
     if truth["outcome"] == "dropped":  # scored from `sim serve`'s scene (the deploy's log knows no object mass)
         assert truth["required_grip_n"] is not None and truth["grip_bound_n"] is not None
-        # and the torque test on the deploy's joints: the wire config's 1750 mA on the XC330s
+        # and the torque test on the deploy's joints: the wire config's 1750 mA on the XC330s; null torque is
+        # a load nothing within F_max carries (the contacts the wire run had then may differ from in process)
         assert truth["torque_limit_nm"] == pytest.approx(0.93 / 1.80 * 1.75)
-        assert truth["required_torque_nm"] is not None
-        assert truth["beyond_bound"] is (truth["required_torque_nm"] > truth["torque_limit_nm"])
+        needed = truth["required_torque_nm"]
+        assert truth["beyond_bound"] is (needed is None or needed > truth["torque_limit_nm"])
 
 
 def test_a_drop_in_process_is_scored_against_the_motors_torque() -> None:

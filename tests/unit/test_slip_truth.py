@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tools.logs.slip_truth import SlipTruth, carry, least_torque, min_grip, response
+from tools.logs.slip_truth import SlipTruth, _lp_value, carry, least_torque, min_grip, response
 
 # rows [n; d; e]: normals ±x into the object, d = +z (up) at both
 LEFT = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
@@ -124,6 +124,15 @@ def test_least_torque_of_two_opposed_pads(normal_lever: float, shear_lever: floa
     # F_max below the least grip (W/μ = 8 N, 0.5 % less for the circumscribed cone): nothing carries it
     assert least_torque([LEFT, RIGHT], J, load, 0.5, max_force=7.5) == math.inf
     assert least_torque([LEFT, RIGHT], J, [0.0, 0.0, 0.0], 0.5, max_force=100.0) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_an_lp_that_fails_is_unknown_not_beyond() -> None:
+    """Infeasible (HiGHS status 2) is inf: nothing carries the load; any other failure is NaN, which `carry`
+    never reads as beyond the bound."""
+    assert _lp_value(SimpleNamespace(status=0), 1.5) == 1.5
+    assert _lp_value(SimpleNamespace(status=2), math.nan) == math.inf
+    assert math.isnan(_lp_value(SimpleNamespace(status=4), math.nan))  # numerical difficulties
+    assert math.isnan(_lp_value(SimpleNamespace(status=1), math.nan))  # iteration limit
 
 
 def test_a_drop_beyond_the_motors_torque_is_beyond_the_bound() -> None:

@@ -128,13 +128,13 @@ def response(topics: dict[str, list[Any]], truth: SlipTruth, period: float) -> S
 
 def min_grip(frames: Any, load: Any, mu: float, facets: int = CARRY_FACETS) -> float:
     """The least Σ f_n [N] of contact forces inside friction cones μ (frames m × 3 × 3, rows [n; d; e], world)
-    whose net force on the object is `load` [N, world]; inf when none exists (the contacts face away from it).
+    whose net force on the object is `load` [N, world]; inf when none exists (the contacts face away from it),
+    NaN when the solver fails otherwise.
 
     Each force is a non-negative combination of the K edges of its circumscribed K-gon cone (μ / cos(π/K)), so
     the value is a lower bound on the true cone's: min 1ᵀλ s.t. Σ λ_ik R_iᵀ v_k = load, λ ≥ 0, an LP of mK
     variables and three equalities (HiGHS through scipy: scoring runs it at most twice a drop, never in the loop).
     """
-    from scipy.optimize import linprog  # ~0.5 s at first import: only scoring needs it
 
     frames = np.asarray(frames, dtype=float).reshape(-1, 3, 3)
     w = np.asarray(load, dtype=float)
@@ -143,8 +143,8 @@ def min_grip(frames: Any, load: Any, mu: float, facets: int = CARRY_FACETS) -> f
         return 0.0 if not np.any(w) else math.inf
     edges = cone_generators(mu / math.cos(math.pi / facets), facets)  # the K-gon whose sides touch the μ circle
     M = np.einsum("mji,jk->imk", frames, edges).reshape(3, m * facets)  # world, contact-major columns
-    result = linprog(np.ones(m * facets), A_eq=M, b_eq=w, bounds=(0, None), method="highs")
-    return float(result.fun) if result.status == 0 else math.inf
+    result = _linprog(np.ones(m * facets), A_eq=M, b_eq=w)
+    return _lp_value(result, float(result.fun) if result.status == 0 else math.nan)
 
 
 def least_torque(
@@ -152,10 +152,9 @@ def least_torque(
 ) -> float:
     """The least max_j |τ_j| [N·m] of contact forces inside friction cones μ (circumscribed K-gons, as in
     `min_grip`) with Σ f_n ≤ `max_force` whose net force on the object is `load`; τ = Jᵀ f over the hand joints
-    (`hand_jacobian`, 3m × n_hand, each contact's rows in its frame [n; d; e]). inf when no such forces exist.
+    (`hand_jacobian`, 3m × n_hand, each contact's rows in its frame [n; d; e]). inf when no such forces exist,
+    NaN when the solver fails otherwise.
     A lower bound on the true cones' (and the moment balance is left out): a value beyond τ_max is beyond it."""
-    from scipy.optimize import linprog
-
     frames = np.asarray(frames, dtype=float).reshape(-1, 3, 3)
     J = np.asarray(hand_jacobian, dtype=float).reshape(3 * len(frames), -1)
     w = np.asarray(load, dtype=float)
@@ -176,8 +175,31 @@ def least_torque(
     A_eq = np.hstack([net, np.zeros((3, 1))])
     cost = np.zeros(m * facets + 1)
     cost[-1] = 1.0
-    result = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=w, bounds=(0, None), method="highs")
-    return float(result.x[-1]) if result.status == 0 else math.inf
+    result = _linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=w)
+    return _lp_value(result, float(result.x[-1]) if result.status == 0 else math.nan)
+
+
+LP_INFEASIBLE = 2
+"""`scipy.optimize.linprog`'s status for a problem with no feasible point."""
+
+
+def _linprog(cost: Any, **constraints: Any) -> Any:
+    """`linprog` over x ≥ 0 with HiGHS: its dual simplex, and where that ends in neither an optimum nor proof of
+    infeasibility (numerical trouble on the simulator's degenerate contact sets), its interior point."""
+    from scipy.optimize import linprog  # ~0.5 s at first import: only scoring needs it
+
+    result = linprog(cost, bounds=(0, None), method="highs-ds", **constraints)
+    if result.status not in (0, LP_INFEASIBLE):
+        result = linprog(cost, bounds=(0, None), method="highs-ipm", **constraints)
+    return result
+
+
+def _lp_value(result: Any, value: float) -> float:
+    """The optimum; inf when the LP is infeasible (nothing carries the load); NaN when HiGHS gave up otherwise
+    (numerical trouble, iteration limit): unknown, never read as "beyond"."""
+    if result.status == 0:
+        return value
+    return math.inf if result.status == LP_INFEASIBLE else math.nan
 
 
 @dataclass(frozen=True)
@@ -231,16 +253,20 @@ def carry(topics: dict[str, list[Any]], lift_time: float) -> Carry | None:
         frames = [c["frame"] for c in touching]
         step = _last_before(slip_steps, time)
         slip = step.message["slip"] if step is not None and step.time <= time + 1e-9 else {}
-        check = Carry(min_grip(frames, load, mu), float(slip["limit"]) if slip else None)
+        required = min_grip(frames, load, mu)
+        if math.isnan(required):  # the LP failed: this moment tells nothing
+            continue
+        check = Carry(required, float(slip["limit"]) if slip else None)
         if slip.get("torque_limit") is not None and slip.get("max_force") is not None:
             if not kinematics:
                 kinematics.append(_hand_kinematics(config))
             jacobian = _hand_jacobian(kinematics[0], topics, time, touching)
             if jacobian is not None:
                 needed = least_torque(frames, jacobian, load, mu, float(slip["max_force"]))
-                check = dataclasses.replace(
-                    check, required_torque_nm=needed, torque_limit_nm=float(slip["torque_limit"])
-                )
+                if not math.isnan(needed):  # an LP that failed tells nothing: the grip test stands
+                    check = dataclasses.replace(
+                        check, required_torque_nm=needed, torque_limit_nm=float(slip["torque_limit"])
+                    )
         checks.append(check)
     return max(checks, key=lambda check: check.tightness) if checks else None
 
