@@ -58,7 +58,7 @@ class GraspSequence:
         hand_index = np.array([limits.index(n) for n in limits.hand_names], dtype=int)
         self.lift = PalmLift(kinematics, arm_index, config.lift_height, config.lift_duration)
         self.lift.slow_start(config.slow_lift_height, config.slow_lift_speed)
-        self.estimator = OutcomeEstimator(kinematics, hand_index, control_period)
+        self.estimator = OutcomeEstimator(kinematics, hand_index, control_period, lift_height=config.lift_height)
         self.config = config
         self.control_period = control_period
         self.hold_started: float | None = None

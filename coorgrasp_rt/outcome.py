@@ -11,7 +11,8 @@ in force) and never sees the simulator. What it uses:
 Dropped: at the end nothing presses (Σ f_n below `MIN_GRIP_N`), or the fingers closed past where
 the object held them (deflection below `CLOSED_FRACTION` of the lift's), or the hand carries less
 than `LOST_LOAD_FRACTION` of the load it carried (L_ref: at the end of the lift or of the hold,
-whichever is less, so a tug on at either end does not count; nothing carried at all is a drop too).
+whichever is less, so a tug on at either end does not count; nothing carried at all is a drop too,
+unless the run lifts less than `NO_LIFT_M`: the table then carries the object, as it should).
 
 Slip distance, from what is observable:
 * before lift-off (L first reaching 90 % of L_ref, moved back by the sensing lag) the object rests on
@@ -44,6 +45,9 @@ SLIPPED_MM = 5.0
 the simulator's ground truth, `tools.logs.slip_truth`). Lifting a heavy object in compliant fingers
 slides 1–3 mm anyway, and the estimate is good to about ±2 mm: 5 mm is a slip the estimate resolves."""
 MIN_GRIP_N = 0.2
+NO_LIFT_M = 0.01
+"""[m] A lift lower than this leaves the object on the table (the ground truth reads it so too): the hand
+is then not expected to carry it, only to keep its grip."""
 CLOSED_FRACTION = 0.3
 LOST_LOAD_FRACTION = 0.3
 LIFTOFF_FRACTION = 0.9
@@ -90,7 +94,8 @@ class OutcomeEstimator:
     """Collects the lift and hold steps of one run; `outcome()` gives the verdict (None before the lift).
 
     `sensing_lag_s`: how late the contact forces arrive (the tactile filter's time constant plus half a
-    frame); the lift-off time read from the load is moved back by it.
+    frame); the lift-off time read from the load is moved back by it. `lift_height`: the commanded lift [m]
+    (None: unknown, taken as a real lift).
     """
 
     def __init__(
@@ -100,7 +105,9 @@ class OutcomeEstimator:
         period: float,
         slip: SlipConfig | None = None,
         sensing_lag_s: float = SENSING_LAG_S,
+        lift_height: float | None = None,
     ) -> None:
+        self.lift_height = lift_height
         self.kinematics = kinematics
         self.hand_index = np.asarray(hand_index, dtype=int)
         self.period = period
@@ -161,8 +168,11 @@ class OutcomeEstimator:
             return GraspOutcome("dropped", slip_mm, "no contact left at the end", evidence)
         if samples[0].deflection > 0 and end.deflection < CLOSED_FRACTION * samples[0].deflection:
             return GraspOutcome("dropped", slip_mm, "the fingers closed past the object", evidence)
-        if carried < MIN_GRIP_N or evidence["final_load_n"] < LOST_LOAD_FRACTION * carried:
+        lifted = self.lift_height is None or self.lift_height >= NO_LIFT_M
+        if lifted and (carried < MIN_GRIP_N or evidence["final_load_n"] < LOST_LOAD_FRACTION * carried):
             return GraspOutcome("dropped", slip_mm, "the hand carries no load at the end", evidence)
+        if not lifted and slip_mm < SLIPPED_MM:
+            return GraspOutcome("held", slip_mm, "no lift commanded: the grip still holds the object", evidence)
         if slip_mm >= SLIPPED_MM:
             return GraspOutcome("slipped", slip_mm, "slip seen and stopped: the object is still carried", evidence)
         return GraspOutcome("held", slip_mm, "the load was carried without slip", evidence)

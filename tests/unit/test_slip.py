@@ -313,6 +313,24 @@ def test_contacts_gone_at_the_end_is_a_drop(estimator: OutcomeEstimator) -> None
     assert outcome is not None and outcome.outcome == "dropped"
 
 
+def test_a_run_that_lifts_nothing_is_held_while_the_grip_holds() -> None:
+    """A commanded lift under 1 cm leaves the object on the table, which carries it: not a drop while the
+    fingers still press (as the ground truth scores it); the same steps with a real lift are a drop."""
+    kinematics = RobotKinematics(mujoco.MjModel.from_xml_string(TOY), ("lift", "l", "r"), "palm")
+    verdicts = {}
+    for height in (0.0, 0.05):
+        est = OutcomeEstimator(kinematics, np.array([1, 2]), DT, sensing_lag_s=0.0, lift_height=height)
+        for k in range(30):
+            feed(est, k * DT, Phase.LIFT if k < 20 else Phase.HOLD, 0.0, 0.0)  # the table carries the load
+        verdicts[height] = est.outcome()
+    assert verdicts[0.0].outcome == "held" and "no lift" in verdicts[0.0].reason
+    assert verdicts[0.05].outcome == "dropped"
+    gone = OutcomeEstimator(kinematics, np.array([1, 2]), DT, sensing_lag_s=0.0, lift_height=0.0)
+    for k in range(30):
+        feed(gone, k * DT, Phase.LIFT, 0.0, 0.0, normal=4.0 if k < 20 else 0.0)
+    assert gone.outcome().outcome == "dropped"  # the grip let go: a drop, lift or not
+
+
 def test_nothing_before_the_lift(estimator: OutcomeEstimator) -> None:
     assert estimator.outcome() is None
 
