@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from tools.bench import slip
@@ -72,6 +73,24 @@ def test_drops_beyond_the_grip_bound_are_counted_apart_and_the_frozen_lift_has_n
     table = slip.markdown(summary)
     assert "| with | 4 | 50.0 | 1.0 | 2 | 1 | 66.7 |" in table
     assert "| without | 2 | 50.0 | 1.0 | 1 | – | – |" in table
+
+
+def test_latency_counts_unanswered_onsets_apart_and_at_the_runs_end():
+    """p50/p99 over the answered onsets; the stricter pair takes an unanswered one as answered at the run's
+    end (8 s − 5 s at 10 Hz: 30 periods); onsets met at the grip's bound are in neither."""
+    onset = {"onset_s": 5.0, "end_s": 8.0}
+    records = [
+        *(fake_record(True, "held", latency_periods=v, **onset) for v in (0.0, 1.0, 2.0)),
+        fake_record(True, "dropped", at_limit=True, **onset),
+        fake_record(True, "slipped", **onset),  # never answered
+        fake_record(False, "dropped", latency_periods=50.0, **onset),  # the frozen lift: not counted
+        fake_record(True, "held", latency_periods=70.0, rate_hz=100.0, **onset),  # the other rate
+    ]
+    lat = slip.latency(records, 10.0)
+    assert (lat["onsets"], lat["at_limit"], lat["unanswered"]) == (5, 1, 1)
+    assert lat["p50"] == pytest.approx(1.0) and lat["p99"] == pytest.approx(np.percentile([0, 1, 2], 99))
+    assert lat["p50_with_unanswered"] == pytest.approx(1.5)
+    assert lat["p99_with_unanswered"] == pytest.approx(np.percentile([0, 1, 2, 30], 99))
 
 
 def test_the_grid_plot_draws_every_panel(tmp_path):

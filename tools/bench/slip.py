@@ -101,6 +101,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         "at_limit": False if truth is None else truth.at_limit,
         **{key: (None if truth is None else truth.to_json()[key]) for key in CARRY_FIELDS},
         "beyond_bound": False if truth is None else truth.beyond_bound,
+        "end_s": result.phase_start_s.get("done", result.sim_time_s),  # the run's end, loop time base
         "wall_time_s": result.wall_time_s,
     }
 
@@ -133,19 +134,34 @@ def side(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def latency(records: Sequence[dict[str, Any]], rate_hz: float) -> dict[str, Any]:
-    """p50 / p99 of the onset → first force increase latency [control periods] of the slip-controlled runs."""
+    """p50 / p99 of the onset → first force increase latency [control periods] of the slip-controlled runs,
+    over the answered onsets; and `p50_with_unanswered` / `p99_with_unanswered`, where an onset never answered
+    counts as answered at the run's end (a lower bound on a latency it never had), so that silence does not
+    read better than a late answer. Onsets met with the grip at its bound are counted apart in both."""
     slipped = [r for r in records if r["slip_control"] and r["rate_hz"] == rate_hz and r["onset_s"] is not None]
     values = [r["latency_periods"] for r in slipped if r["latency_periods"] is not None]
     capped = sum(1 for r in slipped if r["latency_periods"] is None and r["at_limit"])
+    silent = [
+        max(0.0, (float(r["end_s"]) - float(r["onset_s"])) * rate_hz)
+        for r in slipped
+        if r["latency_periods"] is None and not r["at_limit"] and r.get("end_s") is not None
+    ]
     out: dict[str, Any] = {
         "p50": None,
         "p99": None,
         "onsets": len(slipped),
         "at_limit": capped,  # no increase possible: the grip was at F_max or the torque limit already
         "unanswered": len(slipped) - len(values) - capped,
+        "p50_with_unanswered": None,
+        "p99_with_unanswered": None,
     }
     if values:
         out.update(p50=float(np.percentile(values, 50)), p99=float(np.percentile(values, 99)))
+    if values or silent:
+        strict = [*values, *silent]
+        out.update(
+            p50_with_unanswered=float(np.percentile(strict, 50)), p99_with_unanswered=float(np.percentile(strict, 99))
+        )
     return out
 
 
@@ -240,14 +256,16 @@ def markdown(summary: dict[str, Any]) -> str:
             )
     lines += [
         "",
-        "| rate | slip onsets | answered | at the force limit | unanswered | latency p50 (periods) | p99 |",
-        "|---|---|---|---|---|---|---|",
+        "| rate | slip onsets | answered | at the force limit | unanswered | latency p50 (periods) | p99 "
+        "| p50, p99 with the unanswered at the run's end |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for rate, lat in summary["latency_periods"].items():
         answered = lat["onsets"] - lat["unanswered"] - lat["at_limit"]
         lines.append(
             f"| {rate} Hz | {lat['onsets']} | {answered} | {lat['at_limit']} | {lat['unanswered']} | "
-            f"{_fmt(lat['p50'], '.2f')} | {_fmt(lat['p99'], '.2f')} |"
+            f"{_fmt(lat['p50'], '.2f')} | {_fmt(lat['p99'], '.2f')} | "
+            f"{_fmt(lat['p50_with_unanswered'], '.2f')}, {_fmt(lat['p99_with_unanswered'], '.2f')} |"
         )
     lines += ["", "| truth ↓ / told → | " + " | ".join(OUTCOMES) + " |", "|---" * (len(OUTCOMES) + 1) + "|"]
     for truth, row in summary["confusion"].items():
