@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from coorgrasp_rt.outcome import OUTCOMES
+from tools.logs.mcap_log import finite_json
 
 OBJECTS = ("box", "cylinder", "sphere")
 MASSES = (0.1, 0.25, 0.4, 0.7)
@@ -369,7 +370,7 @@ def run(
         plot(records, plot_path)
     if json_output:
         keys = ("with", "without", "outcome_accuracy", "latency_periods", "confusion", "targets", "cases")
-        print(json.dumps({k: summary[k] for k in keys}, indent=2, default=float))
+        print(json.dumps(finite_json({k: summary[k] for k in keys}), indent=2, allow_nan=False, default=float))
     else:
         print(markdown(summary), end="")
     return summary
