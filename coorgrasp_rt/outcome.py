@@ -171,8 +171,9 @@ class OutcomeEstimator:
         lifted = self.lift_height is None or self.lift_height >= NO_LIFT_M
         if lifted and (carried < MIN_GRIP_N or evidence["final_load_n"] < LOST_LOAD_FRACTION * carried):
             return GraspOutcome("dropped", slip_mm, "the hand carries no load at the end", evidence)
-        if not lifted and slip_mm < SLIPPED_MM:
-            return GraspOutcome("held", slip_mm, "no lift commanded: the grip still holds the object", evidence)
+        if not lifted:
+            verdict = "slipped" if slip_mm >= SLIPPED_MM else "held"
+            return GraspOutcome(verdict, slip_mm, "no lift commanded: the grip still holds the object", evidence)
         if slip_mm >= SLIPPED_MM:
             return GraspOutcome("slipped", slip_mm, "slip seen and stopped: the object is still carried", evidence)
         return GraspOutcome("held", slip_mm, "the load was carried without slip", evidence)

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tools.logs.slip_truth import SlipTruth, _lp_value, carry, least_torque, min_grip, response
+from tools.logs.slip_truth import SlipTruth, carry, least_torque, min_grip, response
 
 # rows [n; d; e]: normals ±x into the object, d = +z (up) at both
 LEFT = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
@@ -126,13 +126,22 @@ def test_least_torque_of_two_opposed_pads(normal_lever: float, shear_lever: floa
     assert least_torque([LEFT, RIGHT], J, [0.0, 0.0, 0.0], 0.5, max_force=100.0) == pytest.approx(0.0, abs=1e-9)
 
 
-def test_an_lp_that_fails_is_unknown_not_beyond() -> None:
-    """Infeasible (HiGHS status 2) is inf: nothing carries the load; any other failure is NaN, which `carry`
-    never reads as beyond the bound."""
-    assert _lp_value(SimpleNamespace(status=0), 1.5) == 1.5
-    assert _lp_value(SimpleNamespace(status=2), math.nan) == math.inf
-    assert math.isnan(_lp_value(SimpleNamespace(status=4), math.nan))  # numerical difficulties
-    assert math.isnan(_lp_value(SimpleNamespace(status=1), math.nan))  # iteration limit
+def test_an_lp_that_fails_is_unknown_not_beyond(monkeypatch) -> None:
+    """Infeasible (HiGHS status 2) is inf: nothing carries the load; any other failure, after the interior
+    point's try as well, is NaN, which `carry` never reads as beyond the bound."""
+    import scipy.optimize
+
+    tried = []
+
+    def failing(cost, bounds, method, **_):
+        tried.append(method)
+        return SimpleNamespace(status=4, fun=None)  # numerical difficulties
+
+    monkeypatch.setattr(scipy.optimize, "linprog", failing)
+    assert math.isnan(min_grip([LEFT, RIGHT], [0.0, 0.0, 4.0], 0.5))
+    assert tried == ["highs-ds", "highs-ipm"]
+    monkeypatch.setattr(scipy.optimize, "linprog", lambda *a, **k: SimpleNamespace(status=2, fun=None))
+    assert min_grip([LEFT, RIGHT], [0.0, 0.0, 4.0], 0.5) == math.inf
 
 
 def test_a_drop_beyond_the_motors_torque_is_beyond_the_bound() -> None:

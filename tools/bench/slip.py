@@ -85,6 +85,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     )
     result = run_dryrun(cfg)
     truth = result.slip_truth
+    scored = None if truth is None else truth.to_json()
     grasp = result.grasp
     return {
         **case,
@@ -100,7 +101,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         "onset_s": None if truth is None else truth.onset_s,
         "latency_periods": None if truth is None else truth.latency_periods,
         "at_limit": False if truth is None else truth.at_limit,
-        **{key: (None if truth is None else truth.to_json()[key]) for key in CARRY_FIELDS},
+        **{key: scored[key] if scored else None for key in CARRY_FIELDS},
         "beyond_bound": False if truth is None else truth.beyond_bound,
         "end_s": result.phase_start_s.get("done", result.sim_time_s),  # the run's end, loop time base
         "wall_time_s": result.wall_time_s,

@@ -32,6 +32,7 @@ import numpy as np
 
 from coorgrasp_rt.mpc.balance import cone_generators
 from coorgrasp_rt.outcome import GRAVITY, SLIPPED_MM
+from coorgrasp_rt.types import FloatArray
 
 ONSET_MM = 1.0
 """Slip [mm] that counts as its onset. MuJoCo's soft contacts creep while the load comes on: a heavy object
@@ -135,16 +136,22 @@ def min_grip(frames: Any, load: Any, mu: float, facets: int = CARRY_FACETS) -> f
     the value is a lower bound on the true cone's: min 1ᵀλ s.t. Σ λ_ik R_iᵀ v_k = load, λ ≥ 0, an LP of mK
     variables and three equalities (HiGHS through scipy: scoring runs it at most twice a drop, never in the loop).
     """
-
     frames = np.asarray(frames, dtype=float).reshape(-1, 3, 3)
     w = np.asarray(load, dtype=float)
-    m = len(frames)
-    if m == 0:
+    if len(frames) == 0:
         return 0.0 if not np.any(w) else math.inf
+    _, net = _cone_columns(frames, mu, facets)
+    return _lp_min(np.ones(net.shape[1]), A_eq=net, b_eq=w)
+
+
+def _cone_columns(frames: FloatArray, mu: float, facets: int) -> tuple[FloatArray, FloatArray]:
+    """The circumscribed cones' edges as LP columns (one weight λ_ik ≥ 0 per contact i and edge k, contact-
+    major): each contact's force in its frame (3m × mK) and the net force on the object in the world (3 × mK)."""
+    m = len(frames)
     edges = cone_generators(mu / math.cos(math.pi / facets), facets)  # the K-gon whose sides touch the μ circle
-    M = np.einsum("mji,jk->imk", frames, edges).reshape(3, m * facets)  # world, contact-major columns
-    result = _linprog(np.ones(m * facets), A_eq=M, b_eq=w)
-    return _lp_value(result, float(result.fun) if result.status == 0 else math.nan)
+    forces = np.kron(np.eye(m), edges)  # block diagonal: contact i's weights make its own force
+    net = np.einsum("mji,jk->imk", frames, edges).reshape(3, m * facets)
+    return forces, net
 
 
 def least_torque(
@@ -158,47 +165,34 @@ def least_torque(
     frames = np.asarray(frames, dtype=float).reshape(-1, 3, 3)
     J = np.asarray(hand_jacobian, dtype=float).reshape(3 * len(frames), -1)
     w = np.asarray(load, dtype=float)
-    m, joints = len(frames), J.shape[1]
-    if m == 0:
+    if len(frames) == 0:
         return 0.0 if not np.any(w) else math.inf
-    edges = cone_generators(mu / math.cos(math.pi / facets), facets)  # 3 × K in a contact frame
-    forces = np.zeros((3 * m, m * facets))  # contact-frame forces from the edge weights λ (contact-major)
-    for i in range(m):
-        forces[3 * i : 3 * i + 3, i * facets : (i + 1) * facets] = edges
-    net = np.einsum("mji,jk->imk", frames, edges).reshape(3, m * facets)
+    forces, net = _cone_columns(frames, mu, facets)
     torque = J.T @ forces  # n_hand × mK
-    normal = forces[0::3].sum(axis=0)  # Σ f_n as a function of λ
-    ones = np.ones((joints, 1))
+    ones = np.ones((J.shape[1], 1))
     # variables [λ (mK), t]: min t s.t. −t ≤ τ_j ≤ t, Σ f_n ≤ F_max, net force = load, λ ≥ 0
-    A_ub = np.vstack([np.hstack([torque, -ones]), np.hstack([-torque, -ones]), np.append(normal, 0.0)[None, :]])
-    b_ub = np.concatenate([np.zeros(2 * joints), [max_force]])
-    A_eq = np.hstack([net, np.zeros((3, 1))])
-    cost = np.zeros(m * facets + 1)
+    A_ub = np.vstack([np.hstack([torque, -ones]), np.hstack([-torque, -ones]), np.append(forces[0::3].sum(0), 0.0)])
+    b_ub = np.concatenate([np.zeros(2 * J.shape[1]), [max_force]])
+    cost = np.zeros(net.shape[1] + 1)
     cost[-1] = 1.0
-    result = _linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=w)
-    return _lp_value(result, float(result.x[-1]) if result.status == 0 else math.nan)
+    return _lp_min(cost, A_ub=A_ub, b_ub=b_ub, A_eq=np.hstack([net, np.zeros((3, 1))]), b_eq=w)
 
 
 LP_INFEASIBLE = 2
 """`scipy.optimize.linprog`'s status for a problem with no feasible point."""
 
 
-def _linprog(cost: Any, **constraints: Any) -> Any:
-    """`linprog` over x ≥ 0 with HiGHS: its dual simplex, and where that ends in neither an optimum nor proof of
-    infeasibility (numerical trouble on the simulator's degenerate contact sets), its interior point."""
+def _lp_min(cost: Any, **constraints: Any) -> float:
+    """min costᵀx over x ≥ 0 with HiGHS (dual simplex; its interior point where that ends in neither an optimum
+    nor proof of infeasibility, as on the simulator's degenerate contact sets): the optimum, inf when the LP is
+    infeasible (nothing carries the load), NaN when it still failed (unknown, never read as "beyond")."""
     from scipy.optimize import linprog  # ~0.5 s at first import: only scoring needs it
 
     result = linprog(cost, bounds=(0, None), method="highs-ds", **constraints)
     if result.status not in (0, LP_INFEASIBLE):
         result = linprog(cost, bounds=(0, None), method="highs-ipm", **constraints)
-    return result
-
-
-def _lp_value(result: Any, value: float) -> float:
-    """The optimum; inf when the LP is infeasible (nothing carries the load); NaN when HiGHS gave up otherwise
-    (numerical trouble, iteration limit): unknown, never read as "beyond"."""
     if result.status == 0:
-        return value
+        return float(result.fun)
     return math.inf if result.status == LP_INFEASIBLE else math.nan
 
 
@@ -243,7 +237,8 @@ def carry(topics: dict[str, list[Any]], lift_time: float) -> Carry | None:
         moments.append((applied.time, weight - np.asarray(applied.message["force_n"], dtype=float)))
     slip_steps = [r for r in steps if r.message.get("slip")]
     mu = float(obj["friction"])
-    kinematics: list[Any] = []  # built once, for the first moment that needs it
+    bounded = any(r.message["slip"].get("torque_limit") is not None for r in slip_steps)
+    kinematics = _hand_kinematics(config) if bounded else None  # the torque test's model, where it is needed
     checks: list[Carry] = []
     for time, load in moments:
         record = _last_before(contacts, time)
@@ -258,9 +253,7 @@ def carry(topics: dict[str, list[Any]], lift_time: float) -> Carry | None:
             continue
         check = Carry(required, float(slip["limit"]) if slip else None)
         if slip.get("torque_limit") is not None and slip.get("max_force") is not None:
-            if not kinematics:
-                kinematics.append(_hand_kinematics(config))
-            jacobian = _hand_jacobian(kinematics[0], topics, time, touching)
+            jacobian = _hand_jacobian(kinematics, topics, time, touching)
             if jacobian is not None:
                 needed = least_torque(frames, jacobian, load, mu, float(slip["max_force"]))
                 if not math.isnan(needed):  # an LP that failed tells nothing: the grip test stands
