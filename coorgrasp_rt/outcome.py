@@ -19,7 +19,13 @@ Slip distance, from what is observable:
   the table, so fingertips that rise meanwhile slide along it: their rise (median over the fingers
   touching at the lift's start);
 * in the hold (palm at rest), a hand that holds up clearly less than the weight lets the object fall:
-  each burst below (1 − `LOAD_DEADBAND`) of W = L_ref,z from rest, v̇ = g (1 − L_z / W), integrated twice;
+  each burst below (1 − `LOAD_DEADBAND`) of W = L_ref,z from rest, v̇ = g (1 − L_z / W), integrated twice.
+  That model has gravity as the only other force, so a burst counts only while it fits a fall: the load
+  change points down (its horizontal part no larger than its vertical one: else a sideways pull), and the
+  contacts slide — a grip that held the weight still (ratio ρ_ref = ‖L_ref‖ / Σ f_n) can let it fall only
+  once it spends that much of its friction again (sliding friction is μ Σ f_n ≥ ρ_ref Σ f_n), so a load
+  clearly below ρ_ref Σ f_n (by more than its noise) on a grip that kept its force is the object held up
+  by something else (an upward tug);
 * a carrying contact that lets go while the load is beyond the μ̂ cone marks slip; its extent is the
   centres of pressure's travel above `DRIFT_FLOOR` meanwhile.
 A tug that the grasp partly resists (it slides, then holds, no contact lost) leaves no trace in forces
@@ -143,12 +149,12 @@ class OutcomeEstimator:
         samples = self.samples
         if not samples:
             return None
-        load_ref = self._reference_load(samples)
+        load_ref, ratio_ref = self._reference_load(samples)
         carried = float(np.linalg.norm(load_ref))
         end = samples[-1]
         liftoff = self._liftoff(samples, carried)
         slip_lift = self._lift_slip(samples, liftoff)
-        slip_fall = self._fall(samples, load_ref, liftoff, self.slip.noise_sigmas)
+        slip_fall = self._fall(samples, load_ref, ratio_ref, liftoff, self.slip.noise_sigmas)
         slip_drift, saturated, lost = self._disturbance(samples, liftoff)
         slip_mm = 1e3 * (slip_lift + slip_fall + slip_drift)
         evidence = {
@@ -179,17 +185,20 @@ class OutcomeEstimator:
         return GraspOutcome("held", slip_mm, "the load was carried without slip", evidence)
 
     @staticmethod
-    def _reference_load(samples: list[_Sample]) -> FloatArray:
+    def _reference_load(samples: list[_Sample]) -> tuple[FloatArray, float]:
         """L_ref: the load the hand carried at the end of the lift or at the end of the hold, whichever is
-        smaller (a tug that is on at either end adds to the load; the object's weight is the lesser)."""
+        smaller (a tug that is on at either end adds to the load; the object's weight is the lesser), and
+        the tangential-to-normal ratio the contacts carried it with (medians over the last tenth)."""
         candidates = []
         for phase in (Phase.LIFT, Phase.HOLD):
             chosen = [s for s in samples if s.phase is phase]
             if chosen:
-                candidates.append(np.median([s.load for s in chosen[-max(1, len(chosen) // 10) :]], axis=0))
+                tail = chosen[-max(1, len(chosen) // 10) :]
+                load = np.median([s.load for s in tail], axis=0)
+                candidates.append((load, float(np.median([_ratio(s) for s in tail]))))
         if not candidates:
-            return samples[-1].load
-        return min(candidates, key=lambda load: float(np.linalg.norm(load)))
+            return samples[-1].load, _ratio(samples[-1])
+        return min(candidates, key=lambda candidate: float(np.linalg.norm(candidate[0])))
 
     def _liftoff(self, samples: list[_Sample], carried: float) -> float | None:
         """When the object left the table [s]: the load first reaching 90 % of L_ref, moved back by the
@@ -223,10 +232,13 @@ class OutcomeEstimator:
         return max(0.0, float(np.median(rises))) if rises else 0.0
 
     @staticmethod
-    def _fall(samples: list[_Sample], load_ref: FloatArray, liftoff: float | None, sigmas: float) -> float:
+    def _fall(
+        samples: list[_Sample], load_ref: FloatArray, ratio_ref: float, liftoff: float | None, sigmas: float
+    ) -> float:
         """Distance [m] the object fell, in the hold (palm at rest), while the hand held up clearly less than
-        its weight (by more than `sigmas` σ of the load's noise): each such burst from rest,
-        v̇ = g (1 − L_z / W); over once the hand holds it again."""
+        its weight (by more than `sigmas` σ of the load's noise), the load change pointing down and the
+        contacts not clearly sticking (‖L‖ + kσ_L ≥ `ratio_ref` Σ f_n): each such burst from rest,
+        v̇ = g (1 − L_z / W); over once the hand holds it again or the burst stops fitting a fall."""
         weight = float(load_ref[2])
         if weight <= MIN_GRIP_N or liftoff is None:
             return 0.0
@@ -234,8 +246,17 @@ class OutcomeEstimator:
         held = [s for s in samples if s.time >= liftoff and s.phase is not Phase.LIFT]  # the palm at rest
         for previous, sample in itertools.pairwise(held):
             dt = sample.time - previous.time
-            share = (sample.load[2] + sigmas * sample.signal.noise) / weight  # a shortfall beyond the noise only
-            if not (dt > 0 and math.isfinite(dt)) or sample.normal_sum < MIN_GRIP_N or share >= 1.0 - LOAD_DEADBAND:
+            margin = sigmas * sample.signal.noise
+            share = (sample.load[2] + margin) / weight  # a shortfall beyond the noise only
+            sideways = float(np.linalg.norm(sample.load[:2] - load_ref[:2])) - margin
+            downward = weight - float(sample.load[2])
+            if (
+                not (dt > 0 and math.isfinite(dt))
+                or sample.normal_sum < MIN_GRIP_N
+                or not 0.0 <= share < 1.0 - LOAD_DEADBAND  # below 0 the hand holds the object down: pulled up
+                or sideways > downward  # pulled sideways
+                or float(np.linalg.norm(sample.load)) + margin < ratio_ref * sample.normal_sum  # they stick
+            ):
                 velocity = 0.0
                 continue
             velocity += GRAVITY * (1.0 - share) * dt
@@ -260,3 +281,8 @@ class OutcomeEstimator:
                 saturated += dt
                 travel += max(0.0, signal.drift - DRIFT_FLOOR) * dt
         return (travel if lost else 0.0), saturated, lost
+
+
+def _ratio(sample: _Sample) -> float:
+    """‖L‖ / Σ f_n of one step as measured (0 with nothing pressing)."""
+    return float(np.linalg.norm(sample.load)) / sample.normal_sum if sample.normal_sum >= MIN_GRIP_N else 0.0

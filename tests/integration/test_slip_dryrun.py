@@ -94,6 +94,20 @@ def test_slip_control_holds_it_and_tells_it_right(heavy) -> None:
 
 
 @pytest.mark.parametrize(
+    ("scenario", "pull"),
+    [(["--object", "sphere", "--object-mass", "0.05", "--object-friction", "1.0"], "0,0,3@7.0"),
+     (["--object", "cylinder", "--object-mass", "0.2", "--object-friction", "0.8"], "0,1.5,1@7.4")],
+)  # fmt: skip
+def test_a_tug_that_lightens_the_load_is_not_read_as_a_fall(scenario: list[str], pull: str) -> None:
+    """A tug up (3 N on a 0.05 kg sphere: the hand ends up holding it down) or up and sideways takes load off
+    the hand while the grip keeps its force; the object stays put in the fingers, and touch says so (the fall
+    model once integrated the missing load into metres of fall)."""
+    out = run_json(["dryrun", "--json", *scenario, "--pull", pull])
+    assert out["slip_truth"]["outcome"] == "held"
+    assert out["outcome"] == "held" and out["slip_mm"] < 5.0
+
+
+@pytest.mark.parametrize(
     "option",
     [
         ["--object-mass", "1.5"],

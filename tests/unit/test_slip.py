@@ -245,10 +245,17 @@ def feed(est: OutcomeEstimator, t: float, phase: Phase, z: float, load: float, n
 
 
 def lift_and_hold(
-    est: OutcomeEstimator, weight: float, slide_mm: float = 0.0, fall: tuple = (), noise: float = 0.0
+    est: OutcomeEstimator,
+    weight: float,
+    slide_mm: float = 0.0,
+    fall: tuple = (),
+    noise: float = 0.0,
+    grip_follows: bool = True,
 ) -> None:
     """Load builds with the palm at rest (stick), or with it rising `slide_mm` first (fingers sliding along
-    the resting object); then a 5 cm lift and a 0.5 s hold, with (start, steps, share) bursts of lighter load."""
+    the resting object); then a 5 cm lift and a 0.5 s hold, with (start, steps, share) bursts of lighter load:
+    the grip loosening until the contacts slide at μ = 0.4 (`grip_follows`: Σ f_n = share·W / μ; it held the
+    weight at ρ = 1/8), or, with the grip unchanged, something else bearing part of the weight (they stick)."""
     t, z = 0.0, 0.0
     rng = (np.random.default_rng(5), noise) if noise else None
     for k in range(10):  # sliding: the palm rises, the load stays at half the weight
@@ -264,7 +271,9 @@ def lift_and_hold(
         t += DT
     bursts = {start + i: share for start, steps, share in fall for i in range(steps)}
     for k in range(50):
-        feed(est, t, Phase.HOLD, z, weight * bursts.get(k, 1.0), noise=rng)
+        share = bursts.get(k, 1.0)
+        loosened = k in bursts and grip_follows
+        feed(est, t, Phase.HOLD, z, weight * share, normal=share * weight / 0.8 if loosened else 4.0, noise=rng)
         t += DT
 
 
@@ -295,15 +304,25 @@ def test_a_hold_below_the_weight_lets_the_object_fall(estimator: OutcomeEstimato
     assert quiet.outcome().evidence["slip_fall_mm"] == 0.0
 
 
+def test_a_lighter_load_on_a_steady_grip_is_not_a_fall(estimator: OutcomeEstimator) -> None:
+    # an upward tug: the load halves, then reverses (the hand holds the object down), Σ f_n unchanged — the
+    # contacts stick, so the object moves with the hand (an object falling drags them at their friction limit)
+    lift_and_hold(estimator, weight=1.0, fall=((10, 10, 0.5), (20, 10, -2.0)), grip_follows=False)
+    outcome = estimator.outcome()
+    assert outcome is not None and outcome.outcome == "held"
+    assert outcome.evidence["slip_fall_mm"] == 0.0
+
+
 def test_a_noisy_hold_of_the_weight_is_not_a_fall(estimator: OutcomeEstimator) -> None:
     # σ 0.25 N per axis and contact (the net load's σ ≈ 0.35 N of a 1 N weight, beyond the ±15 % deadband)
     lift_and_hold(estimator, weight=1.0, noise=0.25)
     outcome = estimator.outcome()
     assert outcome is not None and outcome.outcome == "held"
-    assert outcome.evidence["slip_fall_mm"] < 1.0
-    exact = OutcomeEstimator(estimator.kinematics, np.array([1, 2]), DT, SlipConfig(noise_sigmas=0.0), 0.0)
-    lift_and_hold(exact, weight=1.0, noise=0.25)  # the same readings taken as exact: noise reads as falls
-    assert exact.outcome().evidence["slip_fall_mm"] > SLIPPED_MM
+    assert outcome.evidence["slip_fall_mm"] == 0.0
+    # a fall is still seen through noise that leaves its 0.5 N load clear of 3 σ (σ 0.05 N per axis)
+    falling = OutcomeEstimator(estimator.kinematics, np.array([1, 2]), DT, sensing_lag_s=0.0)
+    lift_and_hold(falling, weight=1.0, fall=((20, 10, 0.5),), noise=0.05)
+    assert falling.outcome().outcome == "slipped" and falling.outcome().evidence["slip_fall_mm"] > SLIPPED_MM
 
 
 def test_contacts_gone_at_the_end_is_a_drop(estimator: OutcomeEstimator) -> None:
