@@ -222,6 +222,7 @@ TOY = """
 </mujoco>
 """
 DT = 0.01
+FALL_MU = 0.4  # the friction the synthetic falls slide at
 
 
 @pytest.fixture()
@@ -230,11 +231,20 @@ def estimator() -> OutcomeEstimator:
     return OutcomeEstimator(kinematics, np.array([1, 2]), DT, sensing_lag_s=0.0)
 
 
-def feed(est: OutcomeEstimator, t: float, phase: Phase, z: float, load: float, normal: float = 4.0, noise=None) -> None:
+def feed(
+    est: OutcomeEstimator,
+    t: float,
+    phase: Phase,
+    z: float,
+    load: float,
+    normal: float = 4.0,
+    noise=None,
+    lateral: float = 0.0,
+) -> None:
     """One step: the palm at height z, fingers pressed 0.01 rad into the object, contacts carrying `load` up
-    (`noise`: a generator and σ [N] of white noise on each force axis)."""
+    and `lateral` along +y (`noise`: a generator and σ [N] of white noise on each force axis)."""
     positions = ([-0.025, 0.0, z - 0.05], [0.025, 0.0, z - 0.05])
-    forces = grip(normal, load)
+    forces = grip(normal, load) + np.array([[0.0, 0.0, -lateral / 2], [0.0, 0.0, lateral / 2]])  # e = ∓y
     if noise is not None:
         forces = forces + noise[0].normal(0.0, noise[1], forces.shape)
     links = ("left", "right") if normal > 0 else ()
@@ -251,11 +261,13 @@ def lift_and_hold(
     fall: tuple = (),
     noise: float = 0.0,
     grip_follows: bool = True,
+    lateral: float = 0.0,
 ) -> None:
     """Load builds with the palm at rest (stick), or with it rising `slide_mm` first (fingers sliding along
     the resting object); then a 5 cm lift and a 0.5 s hold, with (start, steps, share) bursts of lighter load:
     the grip loosening until the contacts slide at μ = 0.4 (`grip_follows`: Σ f_n = share·W / μ; it held the
-    weight at ρ = 1/8), or, with the grip unchanged, something else bearing part of the weight (they stick)."""
+    weight at ρ = 1/8), or, with the grip unchanged, something else bearing part of the weight (they stick);
+    `lateral` [N]: a sideways load on the hand during the bursts."""
     t, z = 0.0, 0.0
     rng = (np.random.default_rng(5), noise) if noise else None
     for k in range(10):  # sliding: the palm rises, the load stays at half the weight
@@ -272,8 +284,9 @@ def lift_and_hold(
     bursts = {start + i: share for start, steps, share in fall for i in range(steps)}
     for k in range(50):
         share = bursts.get(k, 1.0)
-        loosened = k in bursts and grip_follows
-        feed(est, t, Phase.HOLD, z, weight * share, normal=share * weight / 0.8 if loosened else 4.0, noise=rng)
+        burst = k in bursts
+        normal = share * weight / (2 * FALL_MU) if burst and grip_follows else 4.0
+        feed(est, t, Phase.HOLD, z, weight * share, normal=normal, noise=rng, lateral=lateral if burst else 0.0)
         t += DT
 
 
@@ -308,6 +321,15 @@ def test_a_lighter_load_on_a_steady_grip_is_not_a_fall(estimator: OutcomeEstimat
     # an upward tug: the load halves, then reverses (the hand holds the object down), Σ f_n unchanged — the
     # contacts stick, so the object moves with the hand (an object falling drags them at their friction limit)
     lift_and_hold(estimator, weight=1.0, fall=((10, 10, 0.5), (20, 10, -2.0)), grip_follows=False)
+    outcome = estimator.outcome()
+    assert outcome is not None and outcome.outcome == "held"
+    assert outcome.evidence["slip_fall_mm"] == 0.0
+
+
+def test_a_sideways_pull_on_a_steady_grip_is_not_a_fall(estimator: OutcomeEstimator) -> None:
+    # 0.9 N sideways with the vertical load at 60 %: ‖L‖ = 1.08 N stays above ρ_ref Σ f_n = 1 N (the contacts
+    # may be sliding), but the load change is mostly sideways: something pulls the object, gravity alone does not
+    lift_and_hold(estimator, weight=1.0, fall=((20, 10, 0.6),), grip_follows=False, lateral=0.9)
     outcome = estimator.outcome()
     assert outcome is not None and outcome.outcome == "held"
     assert outcome.evidence["slip_fall_mm"] == 0.0
