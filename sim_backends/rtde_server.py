@@ -257,6 +257,8 @@ class ServoExecutor:
         self.beat = 0
         self.busy_until = -math.inf
         self.last_time: float | None = None
+        # (before, at) the iteration that tripped the watchdog: controller seconds without a new command
+        self.stale_at_trip: tuple[float, float] | None = None
 
     def cycle(self, now: float, seq: int, mode: int, q: tuple[float, ...]) -> str | None:
         """One iteration at controller time `now` [s]: the motion call it makes ("servoj", "stopj" or None).
@@ -282,6 +284,7 @@ class ServoExecutor:
                 elif self.stale > self.params.watchdog_s:
                     action = "stopj"
                     self.state = sp.ProgramState.WATCHDOG
+                    self.stale_at_trip = (self.stale - elapsed, self.stale)
                 else:
                     self.state = sp.ProgramState.SERVOING
                     self.last_executed = seq
@@ -486,6 +489,12 @@ class RtdeServer:
     def program_state(self) -> sp.ProgramState | None:
         executor = self._executor
         return None if executor is None else executor.state
+
+    @property
+    def watchdog_stale_s(self) -> tuple[float, float] | None:
+        """Controller time [s] without a new command before and at the iteration that last tripped the watchdog."""
+        executor = self._executor
+        return None if executor is None else executor.stale_at_trip
 
     @property
     def client_count(self) -> int:

@@ -331,7 +331,12 @@ def test_watchdog_stops_the_arm_when_commands_stop(active_arm, server):
         assert time.monotonic() - last_write < 0.5, "watchdog did not trip"
         time.sleep(0.002)
     tripped = time.monotonic() - last_write
-    assert 0.09 <= tripped <= 0.2, tripped  # 100 ms watchdog, measured from the test thread
+    # On the controller's clock the 100 ms watchdog trips in the first iteration that finds the program
+    # without a new command for longer than that. Seen from the test thread, scheduling on a loaded host adds
+    # to the trip time, so the wall-clock bound only rules out a trip before the limit or far after it.
+    stale = server.watchdog_stale_s
+    assert stale is not None and stale[0] <= 0.1 < stale[1], stale
+    assert 0.09 <= tripped <= 0.4, tripped
     time.sleep(0.3)
     position = arm.reader.sample().values["actual_q"]
     time.sleep(0.1)
