@@ -32,7 +32,8 @@ light object is within the noise, and the lift stays frozen instead of answering
 Governor (`GripGovernor`): F_des follows max(F_0, F_need), F_0 the grip the lift started with,
   rising at most `rise_rate`·dt per step, bounded by F_max and by the joints' torque limit
   (τ scales with the force: F ≤ Σ f_n · τ_max / max_j |τ_j|), and coming down at `fall_rate` only
-  after the demand has stayed below F_des for `steady_s`. The CoorGrasp controller turns F_des into
+  after the demand has stayed below F_des for `steady_s`; a bound that falls below F_des (the load moved
+  torque onto a joint) is obeyed in the same step, never below F_0. The CoorGrasp controller turns F_des into
   finger motions with its grasping MPC (Σ f_n = F_des, friction cone, net wrench kept).
 """
 
@@ -347,8 +348,12 @@ class GripGovernor:
     def update(self, signal: SlipSignal, max_joint_torque: float | None = None) -> float:
         """F_des for the next step from this step's signal and the largest |τ_j| the contacts load a joint with."""
         cfg, dt = self.config, self.period
-        target = min(max(self.base, signal.demand), self.limit(signal.normal_sum, max_joint_torque))
-        if target >= self.f_des:
+        limit = self.limit(signal.normal_sum, max_joint_torque)
+        target = min(max(self.base, signal.demand), limit)
+        if self.f_des > limit:  # the bound fell below the grip (the load moved torque onto a joint): obey it now
+            self._calm_since = None
+            new = limit
+        elif target >= self.f_des:
             self._calm_since = None
             new = min(target, self.f_des + cfg.rise_rate * dt)
         else:

@@ -107,6 +107,16 @@ def test_a_tug_that_lightens_the_load_is_not_read_as_a_fall(scenario: list[str],
     assert out["outcome"] == "held" and out["slip_mm"] < 5.0
 
 
+def test_a_heavy_object_is_held_with_the_grip_kept_within_the_joint_torque() -> None:
+    """The 1 kg box at μ 1.0: μ̂ = 0.3 asks for more grip than the LEAP's motors give, and as the weight comes on
+    it moves torque onto the thumb, so the torque bound falls below F_des. The grip must follow the bound down
+    at once: squeezed on near F_max past it, a joint was loaded with up to 1.16 N·m (its motor gives
+    0.90), the thumb let go after two other fingers and the box dropped."""
+    out = run_json(["dryrun", "--json", "--object", "box", "--object-mass", "1.0", "--object-friction", "1.0"])
+    assert out["slip_truth"]["outcome"] == "held" and out["success"]
+    assert out["outcome"] == "held"
+
+
 @pytest.mark.parametrize(
     "option",
     [

@@ -180,6 +180,19 @@ def test_governor_keeps_the_joint_torques_in_bounds() -> None:
     assert governor.update(_signal(0.1, demand=30.0), max_joint_torque=0.4) == pytest.approx(10.0)
 
 
+def test_governor_obeys_a_torque_bound_that_falls_below_the_grip_at_once() -> None:
+    """The load moving onto a joint lowers the bound under F_des: the grip comes down to it that step, not
+    after the calm wait (the motor would saturate meanwhile), and rises again once the bound does."""
+    cfg = SlipConfig(max_force=30.0, rise_rate=1000.0, fall_rate=4.0, steady_s=0.3, joint_torque_limit=0.5)
+    governor = GripGovernor(cfg, base_force=8.0, period=0.1)
+    assert governor.update(_signal(0.1, demand=30.0), max_joint_torque=0.25) == pytest.approx(16.0)
+    # Σ f_n = 10 N loads a joint with 0.4 N·m: the bound is 10 · 0.5 / 0.4 = 12.5 N
+    assert governor.update(_signal(0.2, demand=30.0, normal_sum=10.0), max_joint_torque=0.4) == pytest.approx(12.5)
+    assert governor.update(_signal(0.3, demand=30.0), max_joint_torque=0.25) == pytest.approx(16.0)
+    # never below the lift's grip, whatever the bound
+    assert governor.update(_signal(0.4, demand=30.0), max_joint_torque=1.0) == pytest.approx(8.0)
+
+
 def test_governor_comes_down_only_once_steady_and_never_below_the_base() -> None:
     cfg = SlipConfig(max_force=20.0, rise_rate=100.0, fall_rate=4.0, steady_s=0.3)
     governor = GripGovernor(cfg, base_force=8.0, period=0.1)
