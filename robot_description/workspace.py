@@ -31,6 +31,8 @@ DEFAULT_OBJECTS: dict[str, ObjectSpec] = {
     "cylinder": ObjectSpec("cylinder", (0.035, 0.10)),
     "sphere": ObjectSpec("sphere", (0.04,)),
 }
+DEFAULT_OBJECT = "box"
+"""The built-in object a run uses when neither its options nor its plan name one."""
 
 # Where the planner expects the object by default (on the table, in reach below the home pose).
 DEFAULT_OBJECT_XY = (-0.10, 0.50)

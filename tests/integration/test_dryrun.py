@@ -69,3 +69,12 @@ def test_unknown_method_and_object_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "telepathy" in err and "teapot" in err
     assert not list(tmp_path.iterdir())
+
+
+def test_a_plan_file_brings_its_hand_and_base(tmp_path):
+    """`dryrun --plan FILE` without --hand runs the plan's hand (and its floating base), as --arm already did."""
+    from pathlib import Path
+
+    plan = Path(__file__).resolve().parents[2] / "examples" / "floating_hands" / "plans" / "shadow-sphere.json"
+    out = run_json(["dryrun", "--json", "--plan", str(plan), "--log", str(tmp_path / "run.mcap")])
+    assert out["hand"] == "shadow" and out["object"] == "sphere"

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from tools.apps.dryrun import DryRunConfig, run_dryrun
 from tools.apps.wire_dryrun import parse_fault, run_wire_dryrun
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "floating_hands" / "plans"
 
 
 @pytest.fixture(scope="module")
@@ -79,3 +83,35 @@ def test_fault_spec_validation():
         parse_fault("meteor@1")
     with pytest.raises(ValueError, match="NAME@SECONDS"):
         parse_fault("rtde-drop@soon")
+
+
+def test_the_wire_run_takes_the_plans_object(tmp_path):
+    """A plan for the cylinder, no --object: `sim serve` puts the plan's cylinder on the table, as the dry run
+    in process does (it once served the box whatever the plan held)."""
+    from importlib import resources
+
+    plan = resources.files("tools") / "data" / "plan_leap_cylinder.json"
+    result = run_wire_dryrun(plan=plan, log=tmp_path / "wire.mcap")
+    assert result.object == "cylinder"
+
+
+@pytest.mark.parametrize(
+    ("option", "named"),
+    [
+        (["--hand", "allegro"], "--hand"),
+        (["--arm", "floating"], "--arm"),
+        (["--tactile", "ideal"], "--tactile"),
+        (["--tactile-noise", "0.1"], "--tactile-noise"),
+        (["--solver", "osqp"], "--solver"),
+        (["--plan", str(EXAMPLES / "allegro-cylinder.json")], "plan field 'hand'"),
+        (["--plan", str(EXAMPLES / "missing-plan.json")], "No such file"),
+    ],
+)
+def test_options_the_wire_cannot_honour_are_refused(option, named, capsys):
+    """Options of the simulation alone, and plans for another robot, are input errors (exit 2) before any
+    server starts, rather than silently ignored."""
+    from tools.cli import main
+    from tools.cli.common import EXIT_INPUT
+
+    assert main(["dryrun", "--wire", *option]) == EXIT_INPUT
+    assert named in capsys.readouterr().err

@@ -34,7 +34,7 @@ from robot_description.models import (
     hand_joint_names,
     robot_model,
 )
-from robot_description.workspace import DEFAULT_OBJECT_XY, DEFAULT_OBJECTS
+from robot_description.workspace import DEFAULT_OBJECT, DEFAULT_OBJECT_XY, DEFAULT_OBJECTS
 from sim_backends.devices import LockstepClock, RealTimeLockstepClock, SimArm, SimGroundTruthTactile, SimHand
 from sim_backends.pull import ObjectPull, schedule_pull
 from sim_backends.scene import OBJECT_FRICTION_RANGE, OBJECT_MASS_RANGE
@@ -52,7 +52,6 @@ from tools.logs.metrics import metrics_from_log, metrics_from_topics
 from tools.logs.slip_truth import SlipTruth, response, slip_truth
 
 TACTILE_SOURCES = ("tac3d", "ideal")
-DEFAULT_OBJECT = "box"
 SETTLE_S = 0.1
 GROUND_TRUTH_PERIOD_S = 0.02
 GRIP_TRUTH_PERIOD_S = 0.005

@@ -39,9 +39,9 @@ import numpy as np
 
 from coorgrasp_rt.guiding import GuidingPath
 from coorgrasp_rt.loop import contact_message
-from coorgrasp_rt.types import GraspPlan, JointLimits, ObjectSpec, PlanError
+from coorgrasp_rt.types import GraspPlan, JointLimits, ObjectSpec, PlanError, parse_object
 from robot_description.models import floating_home
-from robot_description.workspace import DEFAULT_OBJECT_XY, DEFAULT_OBJECTS
+from robot_description.workspace import DEFAULT_OBJECT, DEFAULT_OBJECT_XY, DEFAULT_OBJECTS
 from sim_backends.allegro_firmware import FAULTS as ALLEGRO_FAULTS
 from sim_backends.allegro_firmware import AllegroFirmware
 from sim_backends.dxl_bus import FAULTS as DXL_FAULTS
@@ -56,6 +56,7 @@ from sim_backends.tac3d_sender import Tac3DSenders
 from sim_backends.tac3d_sim import SimTac3DArray
 from sim_backends.world import SimWorld
 from tools.apps import rt_process
+from tools.apps.workspace import check_object
 from tools.logs.mcap_log import McapRecorder
 
 FAULTS = RTDE_FAULTS + DXL_FAULTS + TAC3D_FAULTS
@@ -74,7 +75,7 @@ class ServeError(ValueError):
 @dataclass(frozen=True)
 class ServeOptions:
     hand: str = "leap"
-    object: str = "box"
+    object: str | None = None  # a built-in object's name; None: the plan's object, else the box
     plan: Path | None = None
     offset: tuple[float, float] = (0.0, 0.0)
     host: str = "127.0.0.1"
@@ -186,9 +187,47 @@ def can_transport() -> dict[str, Any]:
     return {"interface": "udp_multicast", "channel": CAN_GROUP, "options": {"port": port, "hop_limit": 0}}
 
 
-def scenario_object(options: ServeOptions) -> ObjectSpec:
-    """The built-in object with the mass and friction the options override (each within the dry run's range)."""
-    obj = DEFAULT_OBJECTS[options.object]
+def plan_text(options: ServeOptions) -> str | None:
+    """The plan the robot starts from: `--plan`'s text, else the built-in one for the hand and object (None:
+    there is none)."""
+    if options.plan is None:
+        from tools.apps.dryrun import builtin_plan_text
+
+        return builtin_plan_text(options.hand, options.object or DEFAULT_OBJECT)
+    try:
+        return Path(options.plan).read_text()
+    except OSError as exc:
+        raise ServeError(f"--plan {options.plan}: {exc.strerror or exc}") from exc
+
+
+def plan_data(text: str | None) -> Any:
+    """The plan's parsed JSON (None without a plan)."""
+    if text is None:
+        return None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ServeError(f"plan: not JSON: {exc}") from exc
+
+
+def served_object(options: ServeOptions, data: Any) -> ObjectSpec:
+    """The object on the table: the built-in one `--object` names, else the plan's own object (as the dry run
+    takes it), else the box; then the mass and friction the options override."""
+    if options.object is not None:
+        obj = DEFAULT_OBJECTS[options.object]
+    elif isinstance(data, dict) and isinstance(data.get("object"), dict):
+        try:
+            obj = parse_object(data["object"])
+            check_object(obj)
+        except PlanError as exc:
+            raise ServeError(f"plan: {exc}") from exc
+    else:
+        obj = DEFAULT_OBJECTS[DEFAULT_OBJECT]
+    return scenario_object(obj, options)
+
+
+def scenario_object(obj: ObjectSpec, options: ServeOptions) -> ObjectSpec:
+    """`obj` with the mass and friction the options override (each within the dry run's range)."""
     for name, value, (low, high) in (
         ("--object-mass", options.object_mass, OBJECT_MASS_RANGE),
         ("--object-friction", options.object_friction, OBJECT_FRICTION_RANGE),
@@ -199,27 +238,19 @@ def scenario_object(options: ServeOptions) -> ObjectSpec:
     return replace(obj, **{k: float(v) for k, v in changes.items() if v is not None})
 
 
-def start_pose(options: ServeOptions, world: SimWorld) -> tuple[np.ndarray, tuple[float, float]]:
+def start_pose(options: ServeOptions, world: SimWorld, text: str | None) -> tuple[np.ndarray, tuple[float, float]]:
     """The robot's start configuration (the plan's extrapolated pre-grasp) and the object's xy.
 
-    Without `--plan` the built-in plan for the hand and object; the Allegro, which has none, starts open at
-    the floating base's home over the object's default place.
+    `text`: the plan (`plan_text`); the Allegro, which has no built-in plan, starts open at the floating base's
+    home over the object's default place.
     """
     limits = JointLimits(world.joint_names, world.lower, world.upper, world.arm_joint_names)
-    if options.plan is None:
-        from tools.apps.dryrun import builtin_plan_text
-
-        text = builtin_plan_text(options.hand, options.object)
-        if text is None and world.arm == "floating":
-            xy = DEFAULT_OBJECT_XY
-            return floating_home(options.hand), (xy[0] + options.offset[0], xy[1] + options.offset[1])
-        if text is None:
-            raise ServeError(f"no built-in plan for the {options.hand} hand and a {options.object}: give --plan")
-    else:
-        try:
-            text = Path(options.plan).read_text()
-        except OSError as exc:
-            raise ServeError(f"--plan {options.plan}: {exc.strerror or exc}") from exc
+    if text is None and world.arm == "floating":
+        xy = DEFAULT_OBJECT_XY
+        return floating_home(options.hand), (xy[0] + options.offset[0], xy[1] + options.offset[1])
+    if text is None:
+        name = options.object or DEFAULT_OBJECT
+        raise ServeError(f"no built-in plan for the {options.hand} hand and a {name}: give --plan")
     try:
         plan = GraspPlan.from_json(json.loads(text), limits)
     except (json.JSONDecodeError, PlanError) as exc:
@@ -237,16 +268,24 @@ class SimServer:
             raise ServeError(
                 f"--hand {options.hand!r}: no wire-level emulators for it (known: {', '.join(HAND_FAULTS)})"
             )
-        if options.object not in DEFAULT_OBJECTS:
+        if options.object is not None and options.object not in DEFAULT_OBJECTS:
             raise ServeError(f"--object {options.object!r}: unknown (known: {', '.join(DEFAULT_OBJECTS)})")
         if not 0 <= options.realtime_priority <= rt_process.MAX_PRIORITY:
             raise ServeError(f"--realtime-priority {options.realtime_priority}: expected 0…99 (0 = normal scheduling)")
         self.options = options
         self.can = can_transport() if options.hand == "allegro" else None
         arm = "floating" if options.hand == "allegro" else "ur5e"
-        self.object = scenario_object(options)
+        text = plan_text(options)
+        data = plan_data(text)
+        planned_arm = data.get("arm") if isinstance(data, dict) else None
+        if isinstance(planned_arm, str) and planned_arm != arm:
+            raise ServeError(
+                f"plan field 'arm': the plan is for the {planned_arm!r} base; the wire-level {options.hand} robot "
+                f"runs on the {arm!r} one (in process, `coorgrasp dryrun` runs the plan's)"
+            )
+        self.object = served_object(options, data)
         self.world = SimWorld(options.hand, self.object, arm=arm)
-        q0, object_xy = start_pose(options, self.world)
+        q0, object_xy = start_pose(options, self.world, text)
         self.world.reset(q0, object_xy)
         self.world.step(round(0.1 / self.world.timestep))  # let the object settle
         self.rt = RealtimeWorld(self.world)

@@ -22,6 +22,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from robot_description.workspace import DEFAULT_OBJECT
 from sim_backends.pull import ObjectPull
 from tools.apps.controllers import SIM_LEAP_CURRENT_LIMIT_MA
 from tools.apps.deploy import DeployResult, run_deploy
@@ -167,7 +168,7 @@ def wire_config(
 
 def run_wire_dryrun(
     method: str = "coorgrasp",
-    object_name: str = "box",
+    object_name: str | None = None,
     plan: Path | None = None,
     offset: tuple[float, float] = (0.0, 0.0),
     rate_hz: float = 10.0,
@@ -193,16 +194,19 @@ def run_wire_dryrun(
     """
     if not 0 <= realtime_priority <= 99:
         raise ValueError(f"--realtime-priority {realtime_priority}: expected 0…99 (0 = normal scheduling)")
-    plan_path = plan or Path(str(resources.files("tools") / "data" / f"plan_leap_{object_name}.json"))
+    plan_path = plan or Path(str(resources.files("tools") / "data" / f"plan_leap_{object_name or DEFAULT_OBJECT}.json"))
+    check_wire_plan(plan_path)
     with tempfile.TemporaryDirectory(prefix="coorgrasp-wire-") as tmp:
         tmpdir = Path(tmp)
         truth = tmpdir / "truth.mcap"
         command = [
-            sys.executable, "-m", "tools.cli", "sim", "serve", "--object", object_name, "--plan", str(plan_path),
+            sys.executable, "-m", "tools.cli", "sim", "serve", "--plan", str(plan_path),
             "--offset", f"{offset[0]},{offset[1]}", "--rtde-port", "0", "--secondary-port", "0",
             "--tac3d-port", str(free_udp_port()), "--control-port", "0", "--truth-log", str(truth),
             "--seed", str(seed), "--realtime-priority", str(realtime_priority),
         ]  # fmt: skip
+        if object_name is not None:  # else `sim serve` takes the plan's object, as the dry run in process does
+            command += ["--object", object_name]
         for flag, value in (("--object-mass", object_mass), ("--object-friction", object_friction)):
             if value is not None:
                 command += [flag, repr(float(value))]
@@ -248,10 +252,14 @@ def run_wire_dryrun(
             metrics = RunMetrics.of(metrics_from_logs(deployed.log, truth))
         except LogError as exc:
             metrics_error = str(exc)
+        served = object_name or DEFAULT_OBJECT
         if metrics_error is None:
             topics = load_topics(deployed.log)
             topics.update({k: v for k, v in load_topics(truth).items() if k.startswith("/sim/")})
             slip = response(topics, slip_truth(topics), 1.0 / rate_hz)
+            scene = topics.get("/sim/scene")
+            if scene:  # the object `sim serve` put on the table (the plan's, unless --object named one)
+                served = str(scene[0].message.get("object", {}).get("kind", served))
     return WireDryRunResult(
         deploy=deployed,
         wall_time_s=wall_time_s,
@@ -259,7 +267,7 @@ def run_wire_dryrun(
         injected=injection,
         metrics=metrics,
         metrics_error=metrics_error,
-        object=object_name,
+        object=served,
         offset_m=tuple(offset),
         slip_truth=slip,
         scenario={
@@ -268,6 +276,26 @@ def run_wire_dryrun(
             "pull": None if pull is None else {**pull.to_json(), "applied": pulled or None},
         },
     )
+
+
+def check_wire_plan(path: Path) -> None:
+    """A plan the wire-level robot can run (the UR5e with the LEAP), checked before `sim serve` starts so that a
+    bad one is the user's input error, not a server that failed to start; ValueError says why."""
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"--plan {path}: {exc.strerror or exc}") from exc
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--plan {path}: not a JSON plan ({exc})") from exc
+    if not isinstance(data, dict):
+        return  # the deploy's validation names what is wrong with it
+    for field, robot in (("hand", "leap"), ("arm", "ur5e")):
+        value = data.get(field)
+        if isinstance(value, str) and value != robot:
+            raise ValueError(
+                f"--plan {path}: plan field {field!r}: the plan is for the {value!r} {field}; over the wire the "
+                "robot is the UR5e with the LEAP hand (run this plan in process, without --wire)"
+            )
 
 
 def _read_endpoints(server: subprocess.Popen) -> ServeEndpoints:

@@ -149,7 +149,7 @@ def check_robot(data: Any, run_hand: str, run_arm: str) -> None:
         raise PlanError(
             "hand",
             f"the plan is for the {show(hand)} hand, this run has the {run_hand!r} hand: "
-            "use a plan for this hand or run the plan's (dry run: --hand)",
+            "use a plan for this hand or run the plan's (dry run: --hand, or leave it out)",
         )
     if isinstance(arm, str) and arm not in ARMS:
         raise PlanError("arm", f"{show(arm)} is unknown (known: {', '.join(ARMS)})")

@@ -24,7 +24,7 @@ def register(sub: Any) -> None:
         default="coorgrasp",
         help="controller: coorgrasp, open-loop, feedback, no-arm, independent-forces (default: %(default)s)",
     )
-    dry.add_argument("--hand", default="leap", help="hand model: leap, allegro, shadow (default: %(default)s)")
+    dry.add_argument("--hand", default=None, help="hand model: leap, allegro, shadow (default: the plan's, else leap)")
     dry.add_argument("--arm", default=None, help="ur5e or floating (6-DoF base; default: the plan's)")
     dry.add_argument("--object", default=None, help="object: box, cylinder, sphere (default: the plan's, else box)")
     dry.add_argument(
@@ -249,13 +249,16 @@ def cmd_dryrun(args: argparse.Namespace) -> int:
     if bad is not None:
         return bad
     if args.wire:
+        unsupported = wire_unsupported(args)
+        if unsupported is not None:
+            return error("dryrun --wire", unsupported)
         return cmd_wire_dryrun(args, pull)
     if args.fault:
         return error("dryrun", "--fault needs --wire")
     from tools.apps.dryrun import DryRunConfig, InputError, run_dryrun
 
     cfg = DryRunConfig(
-        hand=args.hand,
+        hand=args.hand or plan_hand(args.plan) or "leap",
         object=args.object,
         plan=args.plan,
         offset=args.offset,
@@ -288,6 +291,41 @@ def cmd_dryrun(args: argparse.Namespace) -> int:
     return EXIT_FAULT if result.fault else EXIT_OK
 
 
+def plan_hand(path: Path | None) -> str | None:
+    """The hand a plan file names (None: no plan, or none named; a plan that cannot be read is reported by the
+    run that loads it)."""
+    if path is None:
+        return None
+    import json
+
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    hand = data.get("hand") if isinstance(data, dict) else None
+    return hand if isinstance(hand, str) else None
+
+
+def wire_unsupported(args: argparse.Namespace) -> str | None:
+    """Why the dry run's options cannot run over the wire (None: they can). The wire-level robot is the UR5e and
+    the LEAP with its Tac3D sensors, exactly as `deploy` drives them, so options of the simulation alone are
+    refused rather than silently dropped."""
+    if args.hand not in (None, "leap"):
+        return f"--hand {args.hand}: over the wire the robot is the UR5e with the LEAP hand (run it in process)"
+    if args.arm not in (None, "ur5e"):
+        return f"--arm {args.arm}: over the wire the arm is the UR5e over RTDE (run it in process)"
+    sensing = "over the wire the contacts come from the Tac3D UDP stream, as deployed"
+    for flag, value, default, why in (
+        ("--tactile", args.tactile, "tac3d", sensing),
+        ("--tactile-noise", args.tactile_noise, 0.0, sensing),
+        ("--solver", args.solver, "daqp", "over the wire the controller is `deploy`'s, set by its config"),
+        ("--video", args.video, None, "the simulator runs in `sim serve`, which does not render"),
+    ):
+        if value != default:
+            return f"{flag} {value}: in process only ({why})"
+    return None
+
+
 def cmd_wire_dryrun(args: argparse.Namespace, pull: Any = None) -> int:
     from tools.apps.config import ConfigError
     from tools.apps.wire_dryrun import WireError, parse_fault, run_wire_dryrun
@@ -299,7 +337,7 @@ def cmd_wire_dryrun(args: argparse.Namespace, pull: Any = None) -> int:
     try:
         result = run_wire_dryrun(
             method=args.method,
-            object_name=args.object or "box",
+            object_name=args.object,
             plan=args.plan,
             offset=args.offset,
             rate_hz=args.rate,

@@ -19,7 +19,7 @@ def register(sub: Any) -> None:
         default="leap",
         help="leap: UR5e + LEAP (RTDE, Dynamixel pty, Tac3D); allegro: floating base (CAN over udp_multicast, Tac3D)",
     )
-    serve.add_argument("--object", default="box")
+    serve.add_argument("--object", default=None, help="box, cylinder or sphere (default: the plan's object, else box)")
     serve.add_argument("--plan", type=Path, default=None, help="start at this plan's pre-grasp (default: built-in)")
     serve.add_argument("--offset", type=planar_offset, default=(0.0, 0.0), metavar="DX,DY")
     serve.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
