@@ -137,3 +137,15 @@ def test_out_of_range_scenarios_are_refused(option: list[str], wire: bool, capsy
     assert main(argv) == EXIT_INPUT
     err = capsys.readouterr().err
     assert option[0] in err
+
+
+@pytest.mark.parametrize(("start", "applied"), [("7.4", 0.5), ("30", 0.0)])
+def test_the_run_says_how_long_the_pull_acted(start: str, applied: float, tmp_path, capsys) -> None:
+    """A pull due after the run's end is accepted (the run's length is not known beforehand) but reported: the
+    JSON says how long it acted, the summary warns when it did not act in full."""
+    pull = f"0,0,-1@{start}"
+    out = run_json(["dryrun", "--json", "--pull", pull, "--log", str(tmp_path / "run.mcap")])
+    assert out["scenario"]["pull"]["applied_s"] == pytest.approx(applied)
+    assert main(["dryrun", "--pull", pull, "--log", str(tmp_path / "again.mcap")]) == 0
+    warned = "nothing was pulled" in capsys.readouterr().out
+    assert warned == (applied == 0.0)

@@ -390,6 +390,7 @@ class _Run:
     controller: Any
     sim_time_s: float
     wall_time_s: float
+    start_time_s: float = 0.0  # the simulator's time when the loop started (the pull's and the phases' origin)
 
 
 def prepare_scene(cfg: DryRunConfig) -> _Scene:
@@ -525,8 +526,9 @@ def run_grasp(cfg: DryRunConfig, scene: _Scene, recorder: Any) -> _Run:
         recorder.record("/run/config", world.time, run_config_message(cfg, scene))
         clock = RealTimeLockstepClock(world) if cfg.live else LockstepClock(world)  # --live: watchable
         video = start_video(cfg, world, clock)
+        start_time = world.time  # the loop's t0: the phase times' and the pull's origin
         if cfg.pull is not None:
-            schedule_pull(clock, world, cfg.pull, origin=world.time)  # the loop's t0: the phase times' origin
+            schedule_pull(clock, world, cfg.pull, origin=start_time)
         record_ground_truth(world, clock, recorder)
         controller, loop = wire_stack(cfg, scene, clock, GripTruthRecorder(recorder, world, clock))
         outcome = loop.run()
@@ -536,7 +538,13 @@ def run_grasp(cfg: DryRunConfig, scene: _Scene, recorder: Any) -> _Run:
         recorder.close()
         if video is not None:
             video.close()
-    return _Run(outcome, controller, sim_seconds, wall.perf_counter() - started)
+    return _Run(outcome, controller, sim_seconds, wall.perf_counter() - started, start_time)
+
+
+def applied_pull_s(pull: ObjectPull, run: _Run) -> float:
+    """How long [s] the pull acted before the run ended: 0 when it was due after the end (nothing was pulled)."""
+    elapsed = run.sim_time_s - run.start_time_s
+    return float(min(max(elapsed - pull.start, 0.0), pull.duration))
 
 
 def measure(cfg: DryRunConfig, scene: _Scene, run: _Run, recorder: Any, log_path: Path) -> DryRunResult:
@@ -553,7 +561,7 @@ def measure(cfg: DryRunConfig, scene: _Scene, run: _Run, recorder: Any, log_path
     scenario = {
         "object_mass_kg": spec.mass,
         "object_friction": spec.friction,
-        "pull": None if cfg.pull is None else cfg.pull.to_json(),
+        "pull": None if cfg.pull is None else {**cfg.pull.to_json(), "applied_s": applied_pull_s(cfg.pull, run)},
     }
     return DryRunResult(
         metrics=RunMetrics.of(metrics),

@@ -200,11 +200,30 @@ def print_dryrun_summary(result: DryRunResult) -> None:
     )
     if result.pregrasp_collides:
         print("  warning: the pre-grasp pose already touched the object (offset too large for this plan)")
+    print_pull_note((result.scenario or {}).get("pull"), result.phase_start_s.get("done"))
     if result.fault:
         print(f"  FAULT: {result.fault}")
     rt = result.realtime_factor
     print(f"  simulated {result.sim_time_s:.1f} s in {result.wall_time_s:.1f} s ({fmt(rt, '.1f')}× real time)")
     print(f"  log: {result.log}   (coorgrasp log info {result.log})")
+
+
+def print_pull_note(pull: dict[str, Any] | None, run_s: float | None) -> None:
+    """Say so when `--pull` did not act in full: due after the run ended, or cut short by its end."""
+    if not pull:
+        return
+    start, duration = pull["start_s"], pull["duration_s"]
+    applied = pull.get("applied_s")
+    if applied is None and "applied" in pull:  # over the wire: `sim serve` answered the request, or never got it
+        applied = duration if pull["applied"] else 0.0
+    if applied is None or applied >= duration - 1e-9:
+        return
+    ended = f" (the run ended at {run_s:.1f} s)" if run_s is not None else ""
+    if applied <= 0:
+        print(f"  warning: --pull at {start:g} s came after the run's end{ended}: nothing was pulled")
+    else:
+        acted = f"acted {applied:.2f} s of its {duration:g} s"
+        print(f"  warning: --pull at {start:g} s {acted} before the run's end{ended}")
 
 
 def print_ground_truth(truth: SlipTruth | None) -> None:
@@ -238,6 +257,7 @@ def print_wire_summary(result: WireDryRunResult) -> None:
     print_ground_truth(result.slip_truth)
     rate = 100 * run.deadline_miss_rate
     print(f"  control steps {run.steps}, missed deadlines {run.deadline_misses} ({rate:.1f} %)")
+    print_pull_note((result.scenario or {}).get("pull"), None)
     if run.fault:
         print(f"  FAULT: {run.fault}")
         print("  the robot was put in a safe hold (arm stopped, hand holding)")
