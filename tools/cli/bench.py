@@ -215,16 +215,18 @@ def cmd_slip(args: argparse.Namespace) -> int:
     if args.objects is not None:
         unknown = [o for o in args.objects if o not in DEFAULT_OBJECTS]
         if unknown or not args.objects:
-            return error("bench slip", f"--objects: unknown {unknown} (built in: {', '.join(DEFAULT_OBJECTS)})")
+            named = ", ".join(unknown) if unknown else "none given"
+            return error("bench slip", f"--objects: unknown {named} (built in: {', '.join(DEFAULT_OBJECTS)})")
         axes["objects"] = args.objects
-    for name, values, (low, high) in (
-        ("masses", args.masses, OBJECT_MASS_RANGE),
-        ("frictions", args.frictions, OBJECT_FRICTION_RANGE),
+    for name, values, (low, high), unit in (
+        ("masses", args.masses, OBJECT_MASS_RANGE, " kg"),
+        ("frictions", args.frictions, OBJECT_FRICTION_RANGE, ""),
     ):
         if values is None:
             continue
         if not values or not all(low <= v <= high for v in values):  # NaN fails too
-            return error("bench slip", f"--{name} {values}: each must be within [{low:g}, {high:g}]")
+            given = ",".join(f"{v:g}" for v in values) or "(none)"
+            return error("bench slip", f"--{name} {given}: each must be within [{low:g}, {high:g}]{unit}")
         axes[name] = values
     if args.pulls is not None:
         pulls = [p.strip() for p in args.pulls.split(";") if p.strip()]
@@ -233,7 +235,7 @@ def cmd_slip(args: argparse.Namespace) -> int:
                 if p.lower() != "none":
                     parse_pull(p)
         except PullError as exc:
-            return error("bench slip", str(exc))
+            return error("bench slip", str(exc).replace("--pull ", "--pulls: ", 1))
         if not pulls:
             return error("bench slip", "--pulls: give at least one pull or 'none'")
         axes["pulls"] = [None if p.lower() == "none" else p for p in pulls]
