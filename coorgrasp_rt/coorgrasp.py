@@ -38,6 +38,7 @@ from coorgrasp_rt.mpc import (
     desired_force,
     grasp_joint_weights,
     make_solver,
+    replace_inputs,
 )
 from coorgrasp_rt.slip import GripGovernor, SlipConfig, SlipDetector
 from coorgrasp_rt.types import FloatArray, JointLimits, Observation, Phase
@@ -207,6 +208,7 @@ class CoorGraspController:
         self.grasp_started: float | None = None
         self.failures = 0
         self.consecutive_failures = 0
+        self.relaxed_force_bound = False  # the last approach step bounded Σ f_n at its present value (see below)
         self.solve_ms: list[float] = []
         self.switch_time: float | None = None
         self.start_time: float | None = None
@@ -271,7 +273,19 @@ class CoorGraspController:
         qp = build_approach_qp(inputs)
         if self.qp_observer is not None:
             self.qp_observer(qp)
-        solution = self.approach_solver.solve(qp)
+        self.relaxed_force_bound = False
+        try:
+            solution = self.approach_solver.solve(qp)
+        except SolverFailure:
+            if not inputs.force_limit < contacts.normal_sum:
+                raise
+            # Pressing harder than the bound allows (a finger met the moved object early, or a noisy reading)
+            # and the joints cannot bring the force down that far in one step, least of all without the arm:
+            # bound the force at what it is now instead, so that u = 0 is feasible and the approach goes on
+            # rather than holding until the controller aborts.
+            relaxed = replace_inputs(inputs, force_limit=contacts.normal_sum)
+            solution = self.approach_solver.solve(build_approach_qp(relaxed))
+            self.relaxed_force_bound = True
         return solution.increments, solution.forces
 
     def _grasp_increment(self, contacts: ContactSet, q_meas: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -454,6 +468,8 @@ class CoorGraspController:
         try:
             if self.phase is Phase.APPROACH:
                 u, predicted = self._approach_increment(contacts, q_meas)
+                if self.relaxed_force_bound:
+                    info["approach_force_bound"] = "relaxed to the present Σ f_n: the step could not lower it"
             else:
                 u, predicted = self._grasp_increment(contacts, q_meas)
             self.consecutive_failures = 0

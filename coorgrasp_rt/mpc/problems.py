@@ -285,7 +285,9 @@ def approach_force_limit(current_normal_sum: float, f_appr: float = F_APPR, decr
 
     With contacts already pressing harder than F_appr, the plain bound can be infeasible within one
     step's joint motion; this lets the force come down by `decrease_per_step` N per step instead. The
-    reference implementation's step size is not documented; 0.5 N is this project's choice.
+    reference implementation's step size is not documented; 0.5 N is this project's choice. Where even that
+    is more than the joints can do in one step, the controller solves the step again with the bound at the
+    present Σ f_n (`CoorGraspController._approach_increment`).
     """
     return max(float(f_appr), float(current_normal_sum) - float(decrease_per_step))
 

@@ -78,3 +78,16 @@ def test_a_plan_file_brings_its_hand_and_base(tmp_path):
     plan = Path(__file__).resolve().parents[2] / "examples" / "floating_hands" / "plans" / "shadow-sphere.json"
     out = run_json(["dryrun", "--json", "--plan", str(plan), "--log", str(tmp_path / "run.mcap")])
     assert out["hand"] == "shadow" and out["object"] == "sphere"
+
+
+def test_an_approach_that_presses_too_hard_goes_on(tmp_path):
+    """Without arm motion at 100 Hz, a finger that meets the moved object early (and reads 0.5 N through the
+    sensing noise) cannot lower its force to F_appr within one step: the approach QP was infeasible step after
+    step until the controller aborted. It now bounds the force at its present value for that step and goes on
+    to grasp."""
+    argv = ["dryrun", "--json", "--method", "no-arm", "--object", "cylinder", "--offset", "0.003,0.016"]
+    argv += ["--object-mass", "0.425", "--object-friction", "0.239"]
+    argv += ["--rate", "100", "--tactile-noise", "0.1", "--log", str(tmp_path / "run.mcap")]
+    out = run_json(argv)
+    assert out["fault"] is None and out["final_phase"] == "done"
+    assert "grasp" in out["phase_start_s"]
