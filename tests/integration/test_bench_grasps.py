@@ -400,7 +400,9 @@ def test_committed_study_rerenders_exactly_and_matches_its_dataset(study, tmp_pa
         assert (copy / name).read_bytes() == (study / name).read_bytes(), name
     archive = study.parent / "study15k" / "dataset.tar.gz"
     with tarfile.open(archive) as tar:
-        tar.extractall(tmp_path / "dataset", filter="data")
+        # `filter` came with Python 3.11.4 (and 3.12); before it, the project's own archive is extracted as is
+        safe = {"filter": "data"} if hasattr(tarfile, "data_filter") else {}
+        tar.extractall(tmp_path / "dataset", **safe)
     hashes = {e.plan_sha256 for e in load_dataset(tmp_path / "dataset" / "study15k_dataset")}
     with gzip.open(study / "episodes.jsonl.gz", "rt") as f:
         records = [json.loads(line) for line in f]
