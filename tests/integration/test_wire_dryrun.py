@@ -115,3 +115,21 @@ def test_options_the_wire_cannot_honour_are_refused(option, named, capsys):
 
     assert main(["dryrun", "--wire", *option]) == EXIT_INPUT
     assert named in capsys.readouterr().err
+
+
+def test_a_pull_due_after_a_fault_is_dropped_quietly(tmp_path, monkeypatch):
+    """The run ends on the fault, `sim serve` stops, and the pull's request, still to come, is cancelled: no
+    traceback from a timer thread that found the server gone, and the result says the pull never acted."""
+    import threading
+    import time
+
+    from sim_backends.pull import ObjectPull
+
+    errors = []
+    monkeypatch.setattr(threading, "excepthook", lambda args: errors.append(args.exc_value))
+    pull = ObjectPull(force=(0.0, 0.0, -1.0), start=3.0)
+    result = run_wire_dryrun(pull=pull, fault=("protective-stop", 0.5), log=tmp_path / "wire.mcap")
+    assert result.deploy.fault is not None and "PROTECTIVE_STOP" in result.deploy.fault
+    time.sleep(3.5)  # the run ended about 0.5 s after the loop's start: now past the pull's 3 s
+    assert errors == []
+    assert result.scenario["pull"]["applied"] is None

@@ -211,6 +211,7 @@ def run_wire_dryrun(
             if value is not None:
                 command += [flag, repr(float(value))]
         server = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        timers: list[threading.Timer] = []  # the pull's and the fault's requests to `sim serve`, still to come
         try:
             endpoints = _read_endpoints(server)
             config = tmpdir / "robot.toml"
@@ -218,26 +219,26 @@ def run_wire_dryrun(
                                slip_control=slip_control)  # fmt: skip
             config.write_text(toml)
             injected: dict[str, Any] = {}
-
             pulled: dict[str, Any] = {}
+
+            def request_later(seconds: float, message: dict[str, Any], reply: dict[str, Any]) -> None:
+                """Send `message` to `sim serve` `seconds` from now; a server already gone (the run ended on
+                a fault first) leaves `reply` empty instead of a traceback from the timer's thread."""
+
+                def send() -> None:
+                    with contextlib.suppress(OSError):
+                        reply.update(control_request(endpoints.control, message))
+
+                timer = threading.Timer(seconds, send)
+                timer.daemon = True
+                timers.append(timer)
+                timer.start()
 
             def start_fault_timer() -> None:
                 if pull is not None:  # the pull's T counts from the loop's start, as in process
-                    request = {"pull": list(pull.force), "duration_s": pull.duration}
-                    address = endpoints.control
-                    tug = threading.Timer(pull.start, lambda: pulled.update(control_request(address, request)))
-                    tug.daemon = True
-                    tug.start()
-                if fault is None:
-                    return
-                name, seconds = fault
-
-                def fire() -> None:
-                    injected.update(control_request(endpoints.control, {"inject": name}))
-
-                timer = threading.Timer(seconds, fire)
-                timer.daemon = True
-                timer.start()
+                    request_later(pull.start, {"pull": list(pull.force), "duration_s": pull.duration}, pulled)
+                if fault is not None:
+                    request_later(fault[1], {"inject": fault[0]}, injected)
 
             started = wall.perf_counter()
             deployed = run_deploy(
@@ -246,6 +247,8 @@ def run_wire_dryrun(
             wall_time_s = wall.perf_counter() - started
             injection = None if fault is None else {"fault": fault[0], "at_s": fault[1], **injected}
         finally:
+            for timer in timers:  # a request still to come has no run left to act on
+                timer.cancel()
             _stop(server, endpoints if "endpoints" in locals() else None)
         metrics, metrics_error, slip = None, None, None
         try:
