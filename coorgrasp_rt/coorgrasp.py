@@ -208,7 +208,6 @@ class CoorGraspController:
         self.grasp_started: float | None = None
         self.failures = 0
         self.consecutive_failures = 0
-        self.relaxed_force_bound = False  # the last approach step bounded Σ f_n at its present value (see below)
         self.solve_ms: list[float] = []
         self.switch_time: float | None = None
         self.start_time: float | None = None
@@ -246,7 +245,8 @@ class CoorGraspController:
         return self.path.waypoint(self.index + 1)
 
     # -- the two MPC phases ------------------------------------------------------------------------
-    def _approach_increment(self, contacts: ContactSet, q_meas: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def _approach_increment(self, contacts: ContactSet, q_meas: FloatArray) -> tuple[FloatArray, FloatArray, bool]:
+        """(u, predicted forces, whether the force bound had to be relaxed to Σ f_n,t for the step to be feasible)."""
         guide = self._guide()
         self.kin.set_configuration(guide)
         palm_target = self.kin.palm_pose()
@@ -273,9 +273,9 @@ class CoorGraspController:
         qp = build_approach_qp(inputs)
         if self.qp_observer is not None:
             self.qp_observer(qp)
-        self.relaxed_force_bound = False
         try:
             solution = self.approach_solver.solve(qp)
+            return solution.increments, solution.forces, False
         except SolverFailure:
             if not inputs.force_limit < contacts.normal_sum:
                 raise
@@ -285,8 +285,7 @@ class CoorGraspController:
             # rather than holding until the controller aborts.
             relaxed = replace_inputs(inputs, force_limit=contacts.normal_sum)
             solution = self.approach_solver.solve(build_approach_qp(relaxed))
-            self.relaxed_force_bound = True
-        return solution.increments, solution.forces
+            return solution.increments, solution.forces, True
 
     def _grasp_increment(self, contacts: ContactSet, q_meas: FloatArray) -> tuple[FloatArray, FloatArray]:
         if contacts.m == 0:
@@ -467,8 +466,8 @@ class CoorGraspController:
                 self.slip_detector.prime(contacts.links, contacts.frames, contacts.forces)
         try:
             if self.phase is Phase.APPROACH:
-                u, predicted = self._approach_increment(contacts, q_meas)
-                if self.relaxed_force_bound:
+                u, predicted, relaxed = self._approach_increment(contacts, q_meas)
+                if relaxed:
                     info["approach_force_bound"] = "relaxed to the present Σ f_n: the step could not lower it"
             else:
                 u, predicted = self._grasp_increment(contacts, q_meas)

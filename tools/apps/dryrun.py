@@ -24,7 +24,7 @@ from coorgrasp_rt.kinematics import RobotKinematics
 from coorgrasp_rt.loop import ControlLoop, LoopConfig, LoopOutcome
 from coorgrasp_rt.mpc import BACKENDS, DEFAULT_BACKEND
 from coorgrasp_rt.outcome import GraspOutcome
-from coorgrasp_rt.types import GraspPlan, JointLimits, PlanError, loads_plan, parse_object, show
+from coorgrasp_rt.types import GraspPlan, JointLimits, PlanError, loads_plan, show
 from planning.primitives import penetrations
 from robot_description.models import (
     FLOATING_MAX_VELOCITY,
@@ -46,7 +46,7 @@ from tactile.pipeline import PipelineConfig, TactilePipeline
 from tactile.source import PipelineContactSource
 from tools.apps.controllers import METHODS, SLIP_METHODS, build_controller, sim_joint_torque_limit
 from tools.apps.results import RunMetrics, StepTimes, TimeStats
-from tools.apps.workspace import check_object, check_robot, sim_workspace, table_problem, validate_plan
+from tools.apps.workspace import check_robot, run_object, sim_workspace, table_problem, validate_plan
 from tools.logs.mcap_log import McapRecorder, MemoryRecorder, load_topics
 from tools.logs.metrics import metrics_from_log, metrics_from_topics
 from tools.logs.slip_truth import SlipTruth, response, slip_truth
@@ -217,18 +217,12 @@ def resolve_plan(cfg: DryRunConfig, world_for: Any) -> tuple[GraspPlan, SimWorld
         data = load_plan_data(text, "built-in plan") if text is not None else None
         source = f"built-in plan for {object_name}" if text is not None else f"planned for {object_name}"
     # The plan's object, unless the user names another one (shape uncertainty on purpose).
-    if object_name is not None:
-        if object_name not in DEFAULT_OBJECTS:
-            raise InputError(f"--object {object_name!r}: unknown (known: {', '.join(DEFAULT_OBJECTS)})")
-        obj = DEFAULT_OBJECTS[object_name]
-    elif isinstance(data, dict) and isinstance(data.get("object"), dict):
-        try:
-            obj = parse_object(data["object"])
-            check_object(obj)
-        except PlanError as exc:
-            raise InputError(f"{source}: {exc}") from exc
-    else:
-        obj = DEFAULT_OBJECTS[DEFAULT_OBJECT]
+    if object_name is not None and object_name not in DEFAULT_OBJECTS:
+        raise InputError(f"--object {object_name!r}: unknown (known: {', '.join(DEFAULT_OBJECTS)})")
+    try:
+        obj = run_object(object_name, data)
+    except PlanError as exc:
+        raise InputError(f"{source}: {exc}") from exc
     arm = cfg.arm or (data.get("arm") if isinstance(data, dict) and isinstance(data.get("arm"), str) else "ur5e")
     if arm not in ("ur5e", "floating"):
         where = "--arm" if cfg.arm else f"{source}: plan field 'arm':"

@@ -39,7 +39,7 @@ import numpy as np
 
 from coorgrasp_rt.guiding import GuidingPath
 from coorgrasp_rt.loop import contact_message
-from coorgrasp_rt.types import GraspPlan, JointLimits, ObjectSpec, PlanError, parse_object
+from coorgrasp_rt.types import GraspPlan, JointLimits, ObjectSpec, PlanError, loads_plan
 from robot_description.models import floating_home
 from robot_description.workspace import DEFAULT_OBJECT, DEFAULT_OBJECT_XY, DEFAULT_OBJECTS
 from sim_backends.allegro_firmware import FAULTS as ALLEGRO_FAULTS
@@ -56,7 +56,7 @@ from sim_backends.tac3d_sender import Tac3DSenders
 from sim_backends.tac3d_sim import SimTac3DArray
 from sim_backends.world import SimWorld
 from tools.apps import rt_process
-from tools.apps.workspace import check_object
+from tools.apps.workspace import check_robot, run_object
 from tools.logs.mcap_log import McapRecorder
 
 FAULTS = RTDE_FAULTS + DXL_FAULTS + TAC3D_FAULTS
@@ -205,25 +205,20 @@ def plan_data(text: str | None) -> Any:
     if text is None:
         return None
     try:
-        return json.loads(text)
+        return loads_plan(text)
     except json.JSONDecodeError as exc:
         raise ServeError(f"plan: not JSON: {exc}") from exc
+    except PlanError as exc:  # a key given twice
+        raise ServeError(f"plan: {exc}") from exc
 
 
 def served_object(options: ServeOptions, data: Any) -> ObjectSpec:
-    """The object on the table: the built-in one `--object` names, else the plan's own object (as the dry run
-    takes it), else the box; then the mass and friction the options override."""
-    if options.object is not None:
-        obj = DEFAULT_OBJECTS[options.object]
-    elif isinstance(data, dict) and isinstance(data.get("object"), dict):
-        try:
-            obj = parse_object(data["object"])
-            check_object(obj)
-        except PlanError as exc:
-            raise ServeError(f"plan: {exc}") from exc
-    else:
-        obj = DEFAULT_OBJECTS[DEFAULT_OBJECT]
-    return scenario_object(obj, options)
+    """The object on the table (`run_object`: `--object`'s, else the plan's, else the box, as in the dry run),
+    with the mass and friction the options override."""
+    try:
+        return scenario_object(run_object(options.object, data), options)
+    except PlanError as exc:
+        raise ServeError(f"plan: {exc}") from exc
 
 
 def scenario_object(obj: ObjectSpec, options: ServeOptions) -> ObjectSpec:
@@ -238,22 +233,22 @@ def scenario_object(obj: ObjectSpec, options: ServeOptions) -> ObjectSpec:
     return replace(obj, **{k: float(v) for k, v in changes.items() if v is not None})
 
 
-def start_pose(options: ServeOptions, world: SimWorld, text: str | None) -> tuple[np.ndarray, tuple[float, float]]:
+def start_pose(options: ServeOptions, world: SimWorld, data: Any) -> tuple[np.ndarray, tuple[float, float]]:
     """The robot's start configuration (the plan's extrapolated pre-grasp) and the object's xy.
 
-    `text`: the plan (`plan_text`); the Allegro, which has no built-in plan, starts open at the floating base's
-    home over the object's default place.
+    `data`: the parsed plan (`plan_data`); the Allegro, which has no built-in plan, starts open at the floating
+    base's home over the object's default place.
     """
     limits = JointLimits(world.joint_names, world.lower, world.upper, world.arm_joint_names)
-    if text is None and world.arm == "floating":
+    if data is None and world.arm == "floating":
         xy = DEFAULT_OBJECT_XY
         return floating_home(options.hand), (xy[0] + options.offset[0], xy[1] + options.offset[1])
-    if text is None:
+    if data is None:
         name = options.object or DEFAULT_OBJECT
         raise ServeError(f"no built-in plan for the {options.hand} hand and a {name}: give --plan")
     try:
-        plan = GraspPlan.from_json(json.loads(text), limits)
-    except (json.JSONDecodeError, PlanError) as exc:
+        plan = GraspPlan.from_json(data, limits)
+    except PlanError as exc:
         raise ServeError(f"plan: {exc}") from exc
     path = GuidingPath.from_plan(plan, limits)
     xy = plan.object_pose.position[:2] if plan.object_pose is not None else np.array(DEFAULT_OBJECT_XY)
@@ -275,17 +270,14 @@ class SimServer:
         self.options = options
         self.can = can_transport() if options.hand == "allegro" else None
         arm = "floating" if options.hand == "allegro" else "ur5e"
-        text = plan_text(options)
-        data = plan_data(text)
-        planned_arm = data.get("arm") if isinstance(data, dict) else None
-        if isinstance(planned_arm, str) and planned_arm != arm:
-            raise ServeError(
-                f"plan field 'arm': the plan is for the {planned_arm!r} base; the wire-level {options.hand} robot "
-                f"runs on the {arm!r} one (in process, `coorgrasp dryrun` runs the plan's)"
-            )
+        data = plan_data(plan_text(options))
+        try:
+            check_robot(data, options.hand, arm)  # a plan for another robot, named before its joints fail
+        except PlanError as exc:
+            raise ServeError(f"plan: {exc}") from exc
         self.object = served_object(options, data)
         self.world = SimWorld(options.hand, self.object, arm=arm)
-        q0, object_xy = start_pose(options, self.world, text)
+        q0, object_xy = start_pose(options, self.world, data)
         self.world.reset(q0, object_xy)
         self.world.step(round(0.1 / self.world.timestep))  # let the object settle
         self.rt = RealtimeWorld(self.world)

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
-from coorgrasp_rt.types import GraspPlan, JointLimits, ObjectSpec, PlanError, show
+from coorgrasp_rt.types import GraspPlan, JointLimits, ObjectSpec, PlanError, parse_object, show
 from robot_description.models import (
     FLOATING_BASE_BODY,
     FLOATING_JOINTS,
@@ -36,6 +36,8 @@ from robot_description.models import (
     robot_model,
 )
 from robot_description.workspace import (
+    DEFAULT_OBJECT,
+    DEFAULT_OBJECTS,
     MAX_OBJECT_SIZE,
     TABLE_TOP_Z,
     SceneError,
@@ -167,6 +169,19 @@ def check_object(obj: ObjectSpec) -> None:
         validate_object(obj)
     except SceneError as exc:
         raise PlanError(exc.field, str(exc)) from exc
+
+
+def run_object(name: str | None, data: Any) -> ObjectSpec:
+    """The object a run simulates: the built-in one `name` names (already checked to be one), else the plan's
+    own object (checked to be simulable; PlanError otherwise), else the default box. Shared by the dry run and
+    `sim serve`, so that a plan runs on the same object in process and over the wire."""
+    if name is not None:
+        return DEFAULT_OBJECTS[name]
+    if isinstance(data, Mapping) and isinstance(data.get("object"), Mapping):
+        obj = parse_object(data["object"])
+        check_object(obj)
+        return obj
+    return DEFAULT_OBJECTS[DEFAULT_OBJECT]
 
 
 def table_problem(x: float, y: float, workspace: Workspace) -> tuple[int, str] | None:
