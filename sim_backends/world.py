@@ -285,43 +285,57 @@ class SimWorld:
         self.data.xfrc_applied[self.object_body, :3] = force
         self.data.xfrc_applied[self.object_body, 3:] = 0.0
 
-    def sliding_speeds(self, bodies: list[str]) -> dict[str, float]:
-        """Per named body: the fastest tangential speed [m/s] of the object over it at their contact points
-        (0 where they do not touch). Rolling moves both points alike: only sliding counts.
+    def grip_record(self, bodies: list[str]) -> dict[str, dict]:
+        """The slip ground truth's sample (`/sim/grip`): per named body, the object's fastest tangential speed over
+        it at their contact points [m/s] (`sliding`), and the mean of those tangential velocities in the body's
+        own frame [m/s] (`sliding_velocity`, [0, 0, 0] where they do not touch). Integrated, the speed gives the
+        path the contact slid (a trembling contact adds up), the velocity the net displacement of the object over
+        the pad (`tools.logs.slip_truth`).
 
-        The speeds are MuJoCo's own: an elliptic-cone contact's constraint rows are its frame's axes, so rows 1
-        and 2 of `efc_vel` (J·q̇ at the contact point, both bodies' motion included) are the relative tangential
-        velocity. Contacts without friction rows (frictionless, or no constraint) are left to `_kinematic_sliding`.
-        The study logs this every 5 ms from the lift on, so it reads the contact arrays once and loops over the
-        few contacts in plain Python."""
-        out = dict.fromkeys(bodies, 0.0)
+        The velocities are MuJoCo's own: an elliptic-cone contact's constraint rows are its frame's axes, so rows 1
+        and 2 of `efc_vel` (J·q̇ at the contact point: geom2's motion relative to geom1's) are the relative
+        tangential velocity. Contacts without friction rows (frictionless, or no constraint) are left to
+        `_kinematic_sliding`. The study logs this every 5 ms from the lift on, so it reads the contact arrays once
+        and loops over the few contacts in plain Python."""
+        speeds = dict.fromkeys(bodies, 0.0)
+        velocities = {name: [0.0, 0.0, 0.0] for name in bodies}
+        record = {"sliding": speeds, "sliding_velocity": velocities}
         data = self.data
         ncon = data.ncon
         if ncon == 0:
-            return out
+            return record
         contact = data.contact
-        rows, body_of, _, _ = self._object_contacts(contact, ncon, self._wanted_mask(bodies))
+        rows, body_of, _, object_first = self._object_contacts(contact, ncon, self._wanted_mask(bodies))
         if not rows:
-            return out
+            return record
         names = self._body_names
+        vectors: dict[int, list[np.ndarray]] = {}
         kinematic: list[tuple[int, int]] = []  # (row, body) of contacts without friction rows
         address, dims, efc_vel = contact.efc_address[:ncon].tolist(), contact.dim[:ncon].tolist(), data.efc_vel
-        for i, body in zip(rows, body_of, strict=True):
+        frames = contact.frame
+        for i, body, first in zip(rows, body_of, object_first, strict=True):
             if not (self._elliptic and dims[i] >= 3 and address[i] >= 0):
                 kinematic.append((i, body))
                 continue
             t1, t2 = float(efc_vel[address[i] + 1]), float(efc_vel[address[i] + 2])
             speed = math.sqrt(t1 * t1 + t2 * t2)
             name = names[body]
-            if speed > out[name]:
-                out[name] = speed
+            if speed > speeds[name]:
+                speeds[name] = speed
+            sign = -1.0 if first else 1.0  # the object over the body: geom2 − geom1 when the object is geom2
+            vectors.setdefault(body, []).append(sign * (t1 * frames[i, 3:6] + t2 * frames[i, 6:9]))
         if kinematic:  # from the bodies' motion
             found, found_bodies = np.array(kinematic).T
-            speeds = self._kinematic_sliding(found, found_bodies)
-            for body, speed in zip(found_bodies.tolist(), speeds.tolist(), strict=True):
-                if speed > out[names[body]]:
-                    out[names[body]] = speed
-        return out
+            tangential = self._kinematic_sliding(found, found_bodies)
+            for body, vector in zip(found_bodies.tolist(), tangential, strict=True):
+                speed = float(np.linalg.norm(vector))
+                if speed > speeds[names[body]]:
+                    speeds[names[body]] = speed
+                vectors.setdefault(body, []).append(vector)
+        for body, found_vectors in vectors.items():
+            rotation = data.xmat[body].reshape(3, 3)
+            velocities[names[body]] = (rotation.T @ np.mean(found_vectors, axis=0)).tolist()
+        return record
 
     def _object_contacts(
         self, contact: object, ncon: int, body_mask: list[bool]
@@ -352,7 +366,8 @@ class SimWorld:
         return mask
 
     def _kinematic_sliding(self, rows: np.ndarray, body_ids: np.ndarray) -> np.ndarray:
-        """Tangential speed of the object over each body at contacts `rows`, from the bodies' spatial velocities."""
+        """Tangential velocity (world, m × 3) of the object over each body at contacts `rows`, from the bodies'
+        spatial velocities."""
         object_v = np.zeros(6)
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, self.object_body, object_v, 0)
         body_v = np.zeros((len(rows), 6))
@@ -363,8 +378,7 @@ class SimWorld:
         v_object = object_v[3:] + cross_rows(object_v[:3], points - self.data.xpos[self.object_body])
         v_body = body_v[:, 3:] + cross_rows(body_v[:, :3], points - self.data.xpos[body_ids])
         relative = v_object - v_body
-        tangential = relative - normals * (relative * normals).sum(axis=1, keepdims=True)
-        return np.sqrt((tangential * tangential).sum(axis=1))
+        return relative - normals * (relative * normals).sum(axis=1, keepdims=True)
 
     def object_pose(self) -> Pose:
         adr = self.object_qpos

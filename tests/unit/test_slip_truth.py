@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from tools.logs.slip_truth import SlipTruth, carry, least_torque, min_grip, response
+from tools.logs.slip_truth import SlipTruth, carry, least_torque, min_grip, response, slip_truth
 
 # rows [n; d; e]: normals ±x into the object, d = +z (up) at both
 LEFT = [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
@@ -184,3 +184,37 @@ def test_carry_over_the_wire_reads_the_scene_and_the_pull_as_sim_serve_logged_th
     gone = {**topics, "/sim/contacts": [*topics["/sim/contacts"], record(10.4, {"contacts": []})]}
     # dropped before the tug: only the lift's moment is scored, with the weight alone
     assert carry(gone, lift_time=10.1).required_grip_n == pytest.approx(0.4 * 9.81 / 0.4, rel=1e-6)
+
+
+def grip_log(velocities: list[list[float]], with_vectors: bool = True, period: float = 0.005) -> dict[str, list]:
+    """A lifted object over two pads: the pad "a" with the given velocities [m/s] (pad frame), "b" the same."""
+    grip = []
+    for i, v in enumerate(velocities):
+        message: dict = {"sliding": {"a": float(np.linalg.norm(v)), "b": float(np.linalg.norm(v))}}
+        if with_vectors:
+            message["sliding_velocity"] = {"a": v, "b": v}
+        grip.append(record(i * period, message))
+    touching = {"contacts": [{"link": "a"}, {"link": "b"}]}
+    return {
+        "/controller/step": [record(0.0, {"phase": "lift"})],
+        "/sim/grip": grip,
+        "/sim/contacts": [record(0.0, touching), record(len(velocities) * period, touching)],
+        "/sim/object": [record(0.0, {"position": [0, 0, 0]}), record(1.0, {"position": [0, 0, 0.1]})],
+        "/run/config": [record(0.0, {"lift_height_m": 0.1})],
+    }
+
+
+def test_slip_is_the_net_slide_over_the_pads_not_the_path_a_trembling_contact_runs() -> None:
+    # 1 s at ±20 mm/s along the pad, flipping every sample: 20 mm of path, the object where it was
+    tremble = [[0.02 * (-1) ** i, 0.0, 0.0] for i in range(201)]
+    truth = slip_truth(grip_log(tremble))
+    assert truth.path_mm == pytest.approx(20.0, rel=0.02)
+    assert truth.slip_mm == pytest.approx(0.0, abs=0.1)
+    assert truth.outcome == "held" and truth.onset_s is None
+    # a steady slide of 10 mm/s for 1 s: path and slide agree, and the onset is where it passed 1 mm
+    steady = slip_truth(grip_log([[0.0, 0.006, 0.008]] * 201))
+    assert steady.slip_mm == pytest.approx(10.0, rel=1e-6) and steady.path_mm == pytest.approx(10.0, rel=1e-6)
+    assert steady.outcome == "slipped" and steady.onset_s == pytest.approx(0.1, abs=0.006)
+    # logs without velocities are scored by the path, as they were
+    old = slip_truth(grip_log(tremble, with_vectors=False))
+    assert old.slip_mm == pytest.approx(20.0, rel=0.02) and old.outcome == "slipped"

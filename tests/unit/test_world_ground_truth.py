@@ -1,8 +1,8 @@
 """The simulator's ground truth read from MuJoCo's constraint arrays agrees with MuJoCo's per-contact API.
 
-`sliding_speeds` takes the tangential rows of `efc_vel` and the contacts take `efc_force`; here they are
-checked, all through a grasp, against velocities from `mj_objectVelocity` at each contact point and forces
-from `mj_contactForce`.
+`grip_record` takes the tangential rows of `efc_vel` (their sign from which geom is the object) and the contacts
+take `efc_force`; here they are checked, all through a grasp, against velocities from `mj_objectVelocity` at each
+contact point and forces from `mj_contactForce`.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import numpy as np
 from sim_backends.world import SimWorld
 
 
-def _kinematic_speed(world: SimWorld, i: int, body: int) -> float:
-    """The object's velocity over `body` at contact i, from both bodies' spatial velocities, tangential part."""
+def _kinematic_velocity(world: SimWorld, i: int, body: int) -> np.ndarray:
+    """The object's velocity over `body` at contact i (world), from both bodies' spatial velocities, tangential part."""
     model, data = world.model, world.data
     point = data.contact.pos[i]
     normal = data.contact.frame[i, :3]
@@ -24,14 +24,16 @@ def _kinematic_speed(world: SimWorld, i: int, body: int) -> float:
         mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_XBODY, b, v, 0)
         velocity.append(v[3:] + np.cross(v[:3], point - data.xpos[b]))
     relative = velocity[0] - velocity[1]
-    return float(np.linalg.norm(relative - normal * (relative @ normal)))
+    return relative - normal * (relative @ normal)
 
 
 def _check(world: SimWorld, seen: dict) -> None:
     model, data = world.model, world.data
     links = sorted({model.body(model.geom_bodyid[g]).name for g in world.pad_geoms})
-    speeds = world.sliding_speeds(links)
+    record = world.grip_record(links)
+    speeds, velocities = record["sliding"], record["sliding_velocity"]
     expected = dict.fromkeys(links, 0.0)
+    vectors: dict[str, list[np.ndarray]] = {name: [] for name in links}
     contacts = world.hand_object_contacts()
     listed = 0
     force6 = np.zeros(6)
@@ -44,7 +46,9 @@ def _check(world: SimWorld, seen: dict) -> None:
         body = int(model.geom_bodyid[hand_geom])
         name = model.body(body).name
         if name in expected:
-            expected[name] = max(expected[name], _kinematic_speed(world, i, body))
+            vector = _kinematic_velocity(world, i, body)
+            expected[name] = max(expected[name], float(np.linalg.norm(vector)))
+            vectors[name].append(data.xmat[body].reshape(3, 3).T @ vector)  # in the body's frame
             seen["speeds"] += 1
         if body in world.hand_bodies:
             mujoco.mj_contactForce(model, data, i, force6)
@@ -58,10 +62,12 @@ def _check(world: SimWorld, seen: dict) -> None:
     assert listed == len(contacts)
     for name in links:
         assert abs(speeds[name] - expected[name]) <= 1e-12 + 1e-9 * expected[name], name
+        mean = np.mean(vectors[name], axis=0) if vectors[name] else np.zeros(3)
+        np.testing.assert_allclose(velocities[name], mean, rtol=1e-9, atol=1e-12, err_msg=name)
     seen["moving"] += sum(v > 1e-4 for v in expected.values())
 
 
-def test_sliding_speeds_and_contact_forces_agree_with_mujocos_api() -> None:
+def test_sliding_velocities_and_contact_forces_agree_with_mujocos_api() -> None:
     from tools.apps.dryrun import DryRunConfig, prepare_scene, run_grasp
     from tools.logs.mcap_log import MemoryRecorder
 

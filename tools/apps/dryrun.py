@@ -471,7 +471,7 @@ class GripTruthRecorder:
 
     def _log(self, time: float) -> None:
         world, links = self.world, self.pad_links
-        message = {"sliding": world.sliding_speeds(links)}
+        message = world.grip_record(links)
         self.recorder.record("/sim/grip", time, message)
 
 

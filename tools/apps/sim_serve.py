@@ -372,10 +372,10 @@ class SimServer:
         )
 
     def _log_grip(self, pads: list[str]) -> None:
-        """The object's sliding speed over every fingertip: the slip ground truth (`tools.logs.slip_truth`)."""
+        """The object's sliding over every fingertip: the slip ground truth (`tools.logs.slip_truth`)."""
         assert self.truth is not None
         with self.rt.lock:
-            grip = {"sliding": self.world.sliding_speeds(pads)}
+            grip = self.world.grip_record(pads)
         self.truth.record("/sim/grip", wall.monotonic(), grip)
 
     def pull(self, force: Any, duration_s: Any = PULL_DURATION_S) -> dict[str, Any]:

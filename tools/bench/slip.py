@@ -98,6 +98,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         "evidence": None if grasp is None else grasp.evidence,
         "truth_outcome": None if truth is None else truth.outcome,
         "truth_slip_mm": None if truth is None else truth.slip_mm,
+        "truth_path_mm": None if truth is None else truth.path_mm,  # the path slid: jitter included
         "onset_s": None if truth is None else truth.onset_s,
         "latency_periods": None if truth is None else truth.latency_periods,
         "at_limit": False if truth is None else truth.at_limit,

@@ -1,14 +1,18 @@
 """The simulator's ground truth of a run's slip and outcome, to score what the controller told from touch.
 
 Slip is the object sliding over the fingertips that held it: every `/sim/grip` record holds, per pad
-link, the object's tangential speed relative to the link at their contact points (0 where they do not
-touch; a fingertip rolling on the object moves both points alike and counts nothing). From the lift's
-start on,
+link, the object's tangential velocity relative to the link at their contact points, in the link's frame
+(`sliding_velocity`; zero where they do not touch; a fingertip rolling on the object moves both points alike
+and counts nothing), and its fastest speed (`sliding`). From the lift's start on,
 
-    slip(t) = median over the pad links touching the object at the lift's start of ∫ v_slide,link dt
+    slip(t) = median over the pad links touching the object at the lift's start of ‖∫ v_slide,link dt‖
 
-(the median ignores one finger sliding over an object the others hold). `slip_mm` is its value at the
-end of the run, `onset_s` the first time it reaches `ONSET_MM`. The outcome: `dropped`
+the net displacement of the object over each pad (the median ignores one finger sliding over an object the
+others hold). Integrating the speed instead gives the path the contacts slid (`path_mm`, reported beside it):
+a contact that trembles back and forth in MuJoCo's soft constraints adds up there without the object moving
+in the hand (a held Allegro box: 30.6 mm of path for 1.3 mm of net slide). Logs without velocities (older
+ones) fall back to the path. `slip_mm` is slip's value at the end of the run, `onset_s` the first time it
+reaches `ONSET_MM`. The outcome: `dropped`
 when the object does not hang in the hand at the end (risen less than half the lift height, or no
 hand contact), else `slipped` when slip_mm ≥ `SLIPPED_MM`, else `held`. These thresholds are the
 controller's own (`coorgrasp_rt.outcome`), so both sides name the same thing.
@@ -58,6 +62,7 @@ class SlipTruth:
     grip_bound_n: float | None = None  # of a drop: the controller's grip bound then (None: no slip control)
     required_torque_nm: float | None = None  # of a drop: the least max |τ_j| that carries it within F_max
     torque_limit_nm: float | None = None  # of a drop: the controller's joint torque bound τ_max (None: none)
+    path_mm: float | None = None  # the path the contacts slid (median over the pads of ∫ speed): ≥ slip_mm
 
     @property
     def beyond_bound(self) -> bool:
@@ -76,6 +81,7 @@ class SlipTruth:
         return {
             "outcome": self.outcome,
             "slip_mm": self.slip_mm,
+            "path_mm": self.path_mm,
             "onset_s": self.onset_s,
             "response_s": self.response_s,
             "latency_periods": self.latency_periods,
@@ -322,22 +328,34 @@ def slip_truth(topics: dict[str, list[Any]], pad_links: tuple[str, ...] | None =
     assert reference is not None
     records = [r for r in grip if r.time >= reference.time]
     times = np.array([r.time for r in records])
+    steps = np.diff(times, prepend=times[0])
     speeds = np.array([[r.message["sliding"].get(k, 0.0) for k in touching] for r in records])
-    steps = np.diff(times, prepend=times[0])[:, None]
-    distance = np.cumsum(0.5 * (speeds + np.vstack([speeds[:1], speeds[:-1]])) * steps, axis=0)  # trapezoids
-    slips = np.median(distance, axis=1) * 1e3
+    paths = np.median(_integral(speeds, steps), axis=1) * 1e3
+    slips = paths
+    if all("sliding_velocity" in r.message for r in records):
+        zero = [0.0, 0.0, 0.0]
+        velocities = np.array([[r.message["sliding_velocity"].get(k, zero) for k in touching] for r in records])
+        slips = np.median(np.linalg.norm(_integral(velocities, steps), axis=2), axis=1) * 1e3
     onset = next((float(t) for t, s in zip(times, slips, strict=True) if s >= ONSET_MM), None)
     outcome = _outcome(topics, float(slips[-1]))
     needs = carry(topics, lift) if outcome == "dropped" else None  # what a drop needs explained
     return SlipTruth(
         outcome=outcome,
         slip_mm=float(slips[-1]),
+        path_mm=float(paths[-1]),
         onset_s=None if onset is None else onset - t0,
         required_grip_n=None if needs is None else needs.required_grip_n,
         grip_bound_n=None if needs is None else needs.grip_bound_n,
         required_torque_nm=None if needs is None else needs.required_torque_nm,
         torque_limit_nm=None if needs is None else needs.torque_limit_nm,
     )
+
+
+def _integral(samples: FloatArray, steps: FloatArray) -> FloatArray:
+    """Running trapezoidal integral over the first axis of `samples` (time × ...), `steps` the times between them."""
+    previous = np.concatenate([samples[:1], samples[:-1]])
+    shape = (-1,) + (1,) * (samples.ndim - 1)
+    return np.cumsum(0.5 * (samples + previous) * steps.reshape(shape), axis=0)
 
 
 def _last_before(records: list[Any], time: float) -> Any:
