@@ -309,10 +309,9 @@ class SimWorld:
         if not rows:
             return record
         names = self._body_names
-        vectors: dict[int, list[np.ndarray]] = {}
+        vectors: dict[int, list[list[float]]] = {}  # body → the world-frame velocities at its contacts
         kinematic: list[tuple[int, int]] = []  # (row, body) of contacts without friction rows
         address, dims, efc_vel = contact.efc_address[:ncon].tolist(), contact.dim[:ncon].tolist(), data.efc_vel
-        frames = contact.frame
         for i, body, first in zip(rows, body_of, object_first, strict=True):
             if not (self._elliptic and dims[i] >= 3 and address[i] >= 0):
                 kinematic.append((i, body))
@@ -322,19 +321,23 @@ class SimWorld:
             name = names[body]
             if speed > speeds[name]:
                 speeds[name] = speed
-            sign = -1.0 if first else 1.0  # the object over the body: geom2 − geom1 when the object is geom2
-            vectors.setdefault(body, []).append(sign * (t1 * frames[i, 3:6] + t2 * frames[i, 6:9]))
+            if first:  # the object over the body: geom2 − geom1 when the object is geom2
+                t1, t2 = -t1, -t2
+            _, _, _, d1, d2, d3, e1, e2, e3 = contact.frame[i].tolist()
+            vectors.setdefault(body, []).append([t1 * d1 + t2 * e1, t1 * d2 + t2 * e2, t1 * d3 + t2 * e3])
         if kinematic:  # from the bodies' motion
             found, found_bodies = np.array(kinematic).T
             tangential = self._kinematic_sliding(found, found_bodies)
-            for body, vector in zip(found_bodies.tolist(), tangential, strict=True):
-                speed = float(np.linalg.norm(vector))
+            for body, vector in zip(found_bodies.tolist(), tangential.tolist(), strict=True):
+                speed = math.sqrt(sum(v * v for v in vector))
                 if speed > speeds[names[body]]:
                     speeds[names[body]] = speed
                 vectors.setdefault(body, []).append(vector)
         for body, found_vectors in vectors.items():
-            rotation = data.xmat[body].reshape(3, 3)
-            velocities[names[body]] = (rotation.T @ np.mean(found_vectors, axis=0)).tolist()
+            n = len(found_vectors)
+            mean = [sum(v[k] for v in found_vectors) / n for k in range(3)]
+            r = data.xmat[body].tolist()  # row-major: the body's axes are its columns
+            velocities[names[body]] = [r[k] * mean[0] + r[k + 3] * mean[1] + r[k + 6] * mean[2] for k in range(3)]
         return record
 
     def _object_contacts(
