@@ -10,7 +10,7 @@ and counts nothing), and its fastest speed (`sliding`). From the lift's start on
 the net displacement of the object over each pad (the median ignores one finger sliding over an object the
 others hold). Integrating the speed instead gives the path the contacts slid (`path_mm`, reported beside it):
 a contact that trembles back and forth in MuJoCo's soft constraints adds up there without the object moving
-in the hand (a held Allegro box: 30.6 mm of path for 1.3 mm of net slide). Logs without velocities (older
+in the hand (docs/results.md, "The ground truth counts the net slide"). Logs without velocities (older
 ones) fall back to the path. `slip_mm` is slip's value at the end of the run, `onset_s` the first time it
 reaches `ONSET_MM`. The outcome: `dropped`
 when the object does not hang in the hand at the end (risen less than half the lift height, or no
@@ -48,7 +48,7 @@ below the true cone's, so a load it finds beyond the bound is beyond it for the 
 
 @dataclass(frozen=True)
 class SlipTruth:
-    """Ground truth of one run: outcome, largest slip [mm], onset time [s] (loop time base, None: none),
+    """Ground truth of one run: outcome, the net slide at its end [mm], onset time [s] (loop time base, None: none),
     and the controller's answer to it: its first grip-force increase from one period before the onset on
     (`response_s`) and that delay in control periods (`latency_periods`, 0 when it came first)."""
 
